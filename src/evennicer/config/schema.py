@@ -1,0 +1,227 @@
+"""Typed configuration: one dataclass per component, validated when built from YAML.
+
+Each field may carry ``lo``/``hi`` bounds and ``choices`` (see :func:`opt`); :mod:`.loader`
+checks types and ranges and reports ``file: key.path: expected ..., got ...``.
+Units: metres, seconds, pixels. Defaults are NICE-SLAM's / EvenNICER's values for Replica
+unless a comment says otherwise; CPU-sized presets override them in ``configs/``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def opt(default: Any, *, lo: float | None = None, hi: float | None = None,
+        choices: tuple | None = None, doc: str = "") -> Any:
+    """A dataclass field with validation metadata. Mutable defaults are copied per instance."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: _deepcopy(d), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _deepcopy(x: Any) -> Any:
+    if isinstance(x, list):
+        return [_deepcopy(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _deepcopy(v) for k, v in x.items()}
+    return x
+
+
+@dataclass
+class CameraConfig:
+    """Pinhole camera of the dataset, before ``crop_edge`` / ``resize`` are applied."""
+
+    height: int = opt(680, lo=1)
+    width: int = opt(1200, lo=1)
+    fx: float = opt(600.0, lo=0.0)
+    fy: float = opt(600.0, lo=0.0)
+    cx: float = opt(599.5)
+    cy: float = opt(339.5)
+    distortion: list[float] = opt([], doc="OpenCV k1 k2 p1 p2 [k3 ...]; empty = none")
+    png_depth_scale: float = opt(6553.5, lo=0.0, doc="depth PNG value per metre")
+    crop_edge: int = opt(0, lo=0, doc="pixels cut from every border after undistortion")
+    resize: list[int] | None = opt(None, doc="[H, W] to resize to after cropping")
+
+
+@dataclass
+class DataConfig:
+    dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"))
+    path: str = opt("", doc="dataset folder; may be relative to the working directory")
+    events_path: str | None = opt(None, doc="folder/file of event images or raw events")
+    start: int = opt(0, lo=0)
+    num_frames: int | None = opt(None, lo=1, doc="None = all frames")
+    stride: int = opt(1, lo=1)
+    tum_max_dt: float = opt(0.02, lo=0.0, doc="TUM association: max |t_rgb - t_other| in s")
+
+
+@dataclass
+class GridConfig:
+    bound: list[list[float]] | None = opt(None, doc="[[x0,x1],[y0,y1],[z0,z1]] m; None = estimate")
+    bound_margin: float = opt(0.3, lo=0.0, doc="margin added to an estimated bound, m")
+    bound_frames: int = opt(10, lo=1, doc="depth frames used to estimate the bound")
+    bound_divisible: float = opt(0.32, lo=0.0)
+    middle: float = opt(0.32, lo=0.0)
+    fine: float = opt(0.16, lo=0.0)
+    color: float = opt(0.16, lo=0.0)
+    coarse: float = opt(2.0, lo=0.0)
+    use_coarse: bool = opt(False)
+    c_dim: int = opt(32, lo=1)
+    lookup: str = opt("auto", choices=("auto", "numba", "grid_sample"))
+
+
+@dataclass
+class DecodersConfig:
+    hidden: int = opt(32, lo=1)
+    n_blocks: int = opt(5, lo=1)
+    pos_embedding: str = opt("fourier", choices=("fourier", "same"))
+    fourier_dim: int = opt(93, lo=1)
+    fourier_scale: float = opt(25.0, lo=0.0, doc="scale of the Gaussian Fourier matrix B")
+    geometry: str = opt("online", choices=("online", "pretrained", "nice"),
+                        doc="online = learn middle/fine online; pretrained = bundled weights; "
+                            "nice = NICE-SLAM's middle_fine.pt at `weights`")
+    weights: str | None = opt(None, doc="path of decoder weights; None = bundled file")
+    freeze_after_calls: int = opt(3, lo=0, doc="online geometry decoders frozen after N map calls")
+    lr: float = opt(0.003, lo=0.0, doc="online geometry decoder learning rate (x lr_factor)")
+
+
+@dataclass
+class RenderingConfig:
+    n_samples: int = opt(32, lo=1)
+    n_surface: int = opt(16, lo=0)
+    near_factor: float = opt(0.01, lo=0.0)
+    far_factor: float = opt(1.2, lo=1.0)
+    surface_halfwidth: float = opt(0.05, lo=0.0, doc="surface samples in [(1-h)d, (1+h)d]")
+    perturb: bool = opt(False, doc="stratified jitter of the uniform samples")
+    ray_batch: int = opt(20000, lo=1, doc="rays per chunk for full-image renders")
+    autocast_bf16: bool = opt(False, doc="bf16 autocast of the MLPs on CPU")
+
+
+@dataclass
+class TrackingConfig:
+    iters: int = opt(10, lo=0)
+    pixels: int = opt(200, lo=1)
+    lr: float = opt(0.001, lo=0.0)
+    rot_lr_factor: float = opt(1.0, lo=0.0, doc="rotation lr = lr * factor (NICE seperate_LR: 0.2)")
+    ignore_edge_w: int = opt(20, lo=0)
+    ignore_edge_h: int = opt(20, lo=0)
+    w_color: float = opt(0.5, lo=0.0)
+    handle_dynamic: bool = opt(True)
+    const_speed: bool = opt(True)
+    parametrization: str = opt("quat", choices=("quat", "se3"))
+    best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
+                         doc="post_step = the original's off-by-one")
+    gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
+    lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
+    lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")
+    lost_max_jump: float = opt(1.0, lo=0.0, doc="translation jump per frame (m) that counts as lost")
+
+
+@dataclass
+class MappingConfig:
+    every_frame: int = opt(5, lo=1)
+    iters: int = opt(60, lo=0)
+    iters_first: int = opt(1500, lo=0)
+    pixels: int = opt(1000, lo=1)
+    window: int = opt(5, lo=2)
+    keyframe_every: int = opt(50, lo=1)
+    keyframe_selection: str = opt("overlap", choices=("overlap", "overlap_topk", "global"))
+    ba: bool = opt(True)
+    ba_cam_lr: float = opt(0.001, lo=0.0)
+    w_color: float = opt(0.2, lo=0.0)
+    frustum_selection: bool = opt(True)
+    lr_first_factor: float = opt(5.0, lo=0.0)
+    lr_factor: float = opt(1.0, lo=0.0)
+    middle_iter_ratio: float = opt(0.4, lo=0.0, hi=1.0)
+    fine_iter_ratio: float = opt(0.6, lo=0.0, hi=1.0)
+    color_refine: bool = opt(True)
+    refine_iters: int = opt(300, lo=0)
+    refine_outer: int = opt(5, lo=1)
+    lr_middle: float = opt(0.1, lo=0.0, doc="middle grid lr in the middle stage")
+    lr_fine_stage: float = opt(0.005, lo=0.0, doc="middle+fine grid lr in fine/color stages")
+    lr_color: float = opt(0.005, lo=0.0, doc="color grid and color decoder lr")
+
+
+@dataclass
+class SimulatorConfig:
+    """ESIM-style event simulator (``evennicer events``)."""
+
+    c_pos: float = opt(0.1, lo=1e-6)
+    c_neg: float = opt(0.1, lo=1e-6)
+    refractory: float = opt(1e-4, lo=0.0, doc="s")
+    log_eps: float = opt(1e-3, lo=0.0)
+    sigma_c: float = opt(0.0, lo=0.0, doc="per-pixel threshold mismatch (std of C)")
+    shot_noise_rate: float = opt(0.0, lo=0.0, doc="noise events per pixel per s")
+    leak_rate: float = opt(0.0, lo=0.0, doc="leak events per pixel per s")
+    max_log_step: float = opt(0.5, lo=0.0, doc="adaptive sampling: max dL per sample, in units of C")
+    upsample: int = opt(0, lo=0, doc="fixed sub-frames per interval; 0 = adaptive")
+    seed: int = opt(0)
+
+
+@dataclass
+class EventsConfig:
+    """The event loss in the tracker (EvenNICER-SLAM)."""
+
+    enabled: bool = opt(False, doc="add the event loss (EvenNICER) or not (NICE-SLAM)")
+    rgbd_every: int = opt(1, lo=1, doc="tau: RGB-D only on frames t % tau == 0")
+    baseline: str = opt("extrapolate", choices=("extrapolate", "subsample"),
+                        doc="NICE at tau: sub-sampled stream, or constant-speed in between")
+    mode: str = opt("default", choices=("default", "paper", "faithful"))
+    generator: str = opt("analytic", choices=("analytic", "unet"))
+    weights: str | None = opt(None, doc="U-Net weights; None = bundled")
+    unet_base: int = opt(16, lo=1)
+    weight: float = opt(0.025, lo=0.0, doc="lambda")
+    scale: float = opt(0.15, lo=0.0, hi=1.0, doc="event render scale s")
+    kernel_sizes: list[int] = opt([9])
+    kernel_weights: list[float] = opt([1.0])
+    sigma: float | None = opt(1.7, lo=0.0, doc="None = torchvision's default for the kernel size")
+    unblurred_weight: float = opt(0.0, lo=0.0)
+    contrast: float = opt(0.1, lo=1e-6, doc="C of the analytic generator")
+    loss: str = opt("dense", choices=("dense", "sparse"))
+    sparse_pixels: int = opt(400, lo=1)
+    event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames")
+    event_only_lr: float | None = opt(None, lo=0.0)
+    motion_prior: float = opt(0.0, lo=0.0, doc="weight of a constant-velocity prior")
+    render_depth: str = opt("initial", choices=("gt", "initial", "uniform"),
+                            doc="how event-render samples are placed; gt = the original's leak")
+
+
+@dataclass
+class EvalConfig:
+    mesh_samples: int = opt(200000, lo=100)
+    completion_threshold: float = opt(0.05, lo=0.0, doc="m")
+    depth_views: int = opt(1000, lo=0)
+    depth_view_size: int = opt(500, lo=8)
+    icp: bool = opt(False, doc="ICP-align the mesh before 3D metrics (the original does)")
+    psnr_frames: int = opt(10, lo=0, doc="frames rendered for PSNR/SSIM")
+    seed: int = opt(0)
+
+
+@dataclass
+class OutputConfig:
+    dir: str = opt("runs/run", doc="run directory")
+    ckpt_every: int = opt(100, lo=1, doc="frames between checkpoints")
+    mesh: bool = opt(True)
+    mesh_resolution: float = opt(0.04, lo=0.001, doc="marching-cubes voxel, m")
+    plots: bool = opt(True)
+    progress: bool = opt(True)
+
+
+@dataclass
+class Config:
+    """The whole resolved config. Components get only their own section."""
+
+    device: str = opt("auto", doc="auto | cpu | cuda | cuda:N")
+    seed: int = opt(0)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    decoders: DecodersConfig = field(default_factory=DecodersConfig)
+    rendering: RenderingConfig = field(default_factory=RenderingConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
+    events: EventsConfig = field(default_factory=EventsConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)

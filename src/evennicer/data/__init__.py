@@ -1,0 +1,17 @@
+"""Layer 2: the Frame record, dataset readers, trajectory I/O and synthetic scenes (``data.synth``)."""
+
+from ..config import CameraConfig, DataConfig
+from .frame import Dataset, Frame, SparseRGBD
+from .replica import ReplicaDataset, SyntheticDataset, camera_from_config
+from .tum import TUMDataset
+
+READERS = {"replica": ReplicaDataset, "synthetic": SyntheticDataset, "tum": TUMDataset}
+
+
+def open_dataset(camera: CameraConfig, data: DataConfig) -> Dataset:
+    """The reader named by ``data.dataset`` over ``data.path``."""
+    return READERS[data.dataset](camera, data)
+
+
+__all__ = ["Dataset", "Frame", "READERS", "ReplicaDataset", "SparseRGBD", "SyntheticDataset",
+           "TUMDataset", "camera_from_config", "open_dataset"]

@@ -1,0 +1,143 @@
+"""The ``Frame`` record and the ``Dataset`` interface shared by every reader."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+from ..geometry import PinholeCamera
+
+
+@dataclass
+class Frame:
+    """One RGB-D frame.
+
+    index: position in the dataset (0-based); timestamp: seconds.
+    rgb: (H, W, 3) float32 in [0, 1] or None when hidden (event-only frame).
+    depth: (H, W) float32 metres, 0 = invalid, or None when hidden.
+    c2w: (4, 4) float64 ground-truth camera-to-world (OpenCV convention) or None.
+    events: (2, H, W) int32 [negative, positive] counts since the previous frame, or None.
+    """
+
+    index: int
+    timestamp: float
+    rgb: np.ndarray | None
+    depth: np.ndarray | None
+    c2w: np.ndarray | None
+    events: np.ndarray | None = None
+
+    @property
+    def has_rgbd(self) -> bool:
+        return self.rgb is not None and self.depth is not None
+
+
+class Dataset:
+    """Base class: subclasses fill ``_raw_camera``, ``timestamps``, ``poses`` and implement
+    ``_load(i) -> (rgb uint8 (H,W,3) RGB, depth float32 m (H,W))`` in the raw camera.
+
+    The base class undistorts (colour bilinear, depth nearest), crops ``crop_edge`` and resizes,
+    so ``camera`` is the final, undistorted pinhole model of the frames it returns.
+    """
+
+    name = "dataset"
+
+    def __init__(self, raw_camera: PinholeCamera, crop_edge: int = 0, resize: list[int] | None = None):
+        self.raw_camera = raw_camera
+        cam = raw_camera.undistorted()
+        self._maps = None
+        if raw_camera.distortion and any(abs(d) > 0 for d in raw_camera.distortion):
+            self._maps = cv2.initUndistortRectifyMap(
+                raw_camera.K, np.asarray(raw_camera.distortion, dtype=np.float64), None, raw_camera.K,
+                (raw_camera.width, raw_camera.height), cv2.CV_32FC1)
+        self.crop_edge = crop_edge
+        cam = cam.crop(crop_edge)
+        if cam.height <= 0 or cam.width <= 0:
+            raise DataError(f"camera.crop_edge={crop_edge} leaves no pixels of a "
+                            f"{raw_camera.width}x{raw_camera.height} image")
+        self.resize = tuple(resize) if resize else None
+        if self.resize:
+            cam = cam.scaled(*self.resize)
+        self.camera = cam
+        self.timestamps: np.ndarray = np.zeros(0)
+        self.poses: np.ndarray | None = None  # (N, 4, 4) GT c2w or None
+        self.event_source: Callable[[int], np.ndarray | None] | None = None
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def _prepare(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._maps is not None:
+            rgb = cv2.remap(rgb, *self._maps, cv2.INTER_LINEAR)
+            depth = cv2.remap(depth, *self._maps, cv2.INTER_NEAREST)
+        e = self.crop_edge
+        if e:
+            rgb, depth = rgb[e:-e, e:-e], depth[e:-e, e:-e]
+        if self.resize:
+            h, w = self.resize
+            rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+            depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        return (np.ascontiguousarray(rgb, dtype=np.float32) / 255.0).astype(np.float32), \
+            np.ascontiguousarray(depth, dtype=np.float32)
+
+    def __getitem__(self, i: int) -> Frame:
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        i = i % len(self)
+        rgb, depth = self._prepare(*self._load(i))
+        c2w = None if self.poses is None else self.poses[i].copy()
+        ev = self.event_source(i) if self.event_source is not None else None
+        return Frame(i, float(self.timestamps[i]), rgb, depth, c2w, ev)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
+
+
+class SparseRGBD:
+    """Wraps a dataset so that RGB-D exists only on frames ``t % tau == 0``.
+
+    Other frames keep their timestamp, ground-truth pose (for evaluation only) and events,
+    with ``rgb`` and ``depth`` set to None. With ``strict=True`` reading the RGB-D of a hidden
+    frame through :meth:`rgbd` raises, which tests use to prove the schedule.
+    """
+
+    def __init__(self, dataset: Dataset, tau: int, strict: bool = False):
+        self.dataset = dataset
+        self.tau = int(tau)
+        self.strict = strict
+        self.camera = dataset.camera
+        self.timestamps = dataset.timestamps
+        self.poses = dataset.poses
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def is_rgbd(self, i: int) -> bool:
+        return i % self.tau == 0
+
+    def __getitem__(self, i: int) -> Frame:
+        f = self.dataset[i]
+        if not self.is_rgbd(i):
+            f.rgb = None
+            f.depth = None
+        return f
+
+    def rgbd(self, i: int) -> Frame:
+        if not self.is_rgbd(i):
+            if self.strict:
+                raise AssertionError(f"RGB-D of frame {i} read, but tau={self.tau} hides it")
+            raise DataError(f"frame {i}: no RGB-D (tau={self.tau})")
+        return self.dataset[i]
+
+
+def check_sizes(path: str, rgb: np.ndarray, depth: np.ndarray) -> None:
+    if rgb.shape[:2] != depth.shape[:2]:
+        raise DataError(f"{path}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but depth is "
+                        f"{depth.shape[1]}x{depth.shape[0]}; expected the same size")

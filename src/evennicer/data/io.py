@@ -1,0 +1,140 @@
+"""File readers with one-line errors: images, depth PNGs, Replica ``traj.txt``, TUM trajectories."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+from ..geometry import pose_from_tum, pose_to_tum
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """-> (H, W, 3) uint8 RGB."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: image file is missing")
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None:
+        raise DataError(f"{path}: cannot decode image (expected a JPEG or PNG)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_png(path: str | Path, scale: float) -> np.ndarray:
+    """16-bit depth PNG -> (H, W) float32 metres (value / scale)."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: depth file is missing")
+    d = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if d is None:
+        raise DataError(f"{path}: cannot decode depth image (expected a 16-bit PNG)")
+    if d.ndim != 2:
+        raise DataError(f"{path}: depth image has {d.shape[2]} channels, expected 1")
+    return d.astype(np.float32) / np.float32(scale)
+
+
+def write_depth_png(path: str | Path, depth: np.ndarray, scale: float) -> None:
+    d = np.clip(np.round(np.asarray(depth, dtype=np.float64) * scale), 0, 65535).astype(np.uint16)
+    if not cv2.imwrite(str(path), d):
+        raise DataError(f"{path}: cannot write depth PNG")
+
+
+def _check_pose(path: str, line: int, T: np.ndarray) -> None:
+    if not np.all(np.isfinite(T)):
+        raise DataError(f"{path}:{line}: pose contains NaN or inf")
+
+
+def read_replica_traj(path: str | Path, n: int | None = None) -> np.ndarray:
+    """Replica/NICE-SLAM ``traj.txt``: one row-major 4x4 c2w per line -> (N, 4, 4) float64."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: pose file is missing")
+    poses = []
+    with open(path) as fh:
+        for ln, line in enumerate(fh, 1):
+            if not line.strip() or line.lstrip().startswith("#"):
+                continue
+            parts = line.split()
+            if len(parts) != 16:
+                raise DataError(f"{path}:{ln}: expected 16 numbers (a row-major 4x4), got {len(parts)}")
+            try:
+                T = np.array([float(p) for p in parts], dtype=np.float64).reshape(4, 4)
+            except ValueError:
+                raise DataError(f"{path}:{ln}: expected 16 numbers, got {line.strip()[:60]!r}") from None
+            _check_pose(path, ln, T)
+            poses.append(T)
+    if n is not None and len(poses) < n:
+        raise DataError(f"{path}: has {len(poses)} poses, expected at least {n} (one per frame)")
+    if n is not None:
+        poses = poses[:n]
+    return np.stack(poses) if poses else np.zeros((0, 4, 4))
+
+
+def write_replica_traj(path: str | Path, poses: np.ndarray) -> None:
+    np.savetxt(path, np.asarray(poses).reshape(-1, 16), fmt="%.9f")
+
+
+def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """TUM ``timestamp tx ty tz qx qy qz qw`` -> timestamps (N,), c2w (N, 4, 4)."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: trajectory file is missing")
+    ts, rows = [], []
+    with open(path) as fh:
+        for ln, line in enumerate(fh, 1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            parts = s.replace(",", " ").split()
+            if len(parts) != 8:
+                raise DataError(f"{path}:{ln}: expected 8 values 'timestamp tx ty tz qx qy qz qw', "
+                                f"got {len(parts)}")
+            try:
+                vals = [float(p) for p in parts]
+            except ValueError:
+                raise DataError(f"{path}:{ln}: expected numbers, got {s[:60]!r}") from None
+            if not np.all(np.isfinite(vals)):
+                raise DataError(f"{path}:{ln}: pose contains NaN or inf")
+            if np.linalg.norm(vals[4:]) < 1e-9:
+                raise DataError(f"{path}:{ln}: zero quaternion")
+            ts.append(vals[0])
+            rows.append(vals[1:])
+    if not rows:
+        return np.zeros(0), np.zeros((0, 4, 4))
+    a = np.array(rows)
+    return np.array(ts), pose_from_tum(a[:, :3], a[:, 3:])
+
+
+def write_tum_trajectory(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> None:
+    """Write (N,) timestamps and (N, 4, 4) c2w in TUM format (atomic: tmp file then rename)."""
+    t, q = pose_to_tum(poses)
+    lines = ["# timestamp tx ty tz qx qy qz qw"]
+    for ts, tt, qq in zip(np.asarray(timestamps), t, q):
+        lines.append(f"{ts:.6f} " + " ".join(f"{v:.9f}" for v in (*tt, *qq)))
+    from ..runs import atomic_write_text
+
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_list_file(path: str | Path) -> list[tuple[float, str]]:
+    """TUM ``rgb.txt`` / ``depth.txt``: ``timestamp filename`` lines."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: list file is missing")
+    out = []
+    with open(path) as fh:
+        for ln, line in enumerate(fh, 1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            parts = s.split()
+            if len(parts) < 2:
+                raise DataError(f"{path}:{ln}: expected 'timestamp filename'")
+            try:
+                out.append((float(parts[0]), parts[1]))
+            except ValueError:
+                raise DataError(f"{path}:{ln}: bad timestamp {parts[0]!r}") from None
+    return out

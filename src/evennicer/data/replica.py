@@ -1,0 +1,122 @@
+"""Replica in NICE-SLAM's layout, and our synthetic scenes (the same layout plus metadata).
+
+Layout: ``results/frame%06d.jpg`` (RGB), ``results/depth%06d.png`` (uint16, metres = value /
+``png_depth_scale``, 6553.5 for Replica), ``traj.txt`` (one row-major 4x4 OpenCV camera-to-world
+per line). Synthetic scenes add ``meta.json`` (timestamps, frame rate, preset, seed, bound),
+``camera.yaml`` (a ``camera:`` section SLAM configs inherit) and ``mesh.ply`` (ground truth).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..config import CameraConfig, DataConfig
+from ..config.loader import build
+from ..errors import DataError
+from ..geometry import PinholeCamera
+from .frame import Dataset, check_sizes
+from .io import read_depth_png, read_replica_traj, read_rgb
+
+REPLICA_FPS = 30.0
+
+
+def camera_from_config(cfg: CameraConfig) -> PinholeCamera:
+    return PinholeCamera(cfg.height, cfg.width, cfg.fx, cfg.fy, cfg.cx, cfg.cy, tuple(cfg.distortion))
+
+
+def _frame_indices(n_total: int, data: DataConfig) -> np.ndarray:
+    idx = np.arange(data.start, n_total, data.stride)
+    if data.num_frames is not None:
+        idx = idx[: data.num_frames]
+    return idx
+
+
+class ReplicaDataset(Dataset):
+    name = "replica"
+
+    def __init__(self, cam_cfg: CameraConfig, data: DataConfig):
+        root = Path(data.path)
+        if not root.is_dir():
+            raise DataError(f"{root}: dataset folder is missing")
+        res = root / "results"
+        if not res.is_dir():
+            raise DataError(f"{root}: no results/ folder (expected Replica/NICE-SLAM layout)")
+        n_files = len(list(res.glob("frame*.jpg"))) or len(list(res.glob("frame*.png")))
+        if n_files == 0:
+            raise DataError(f"{res}: no frame*.jpg images")
+        self.root = root
+        self.depth_scale = cam_cfg.png_depth_scale
+        self._ext = "jpg" if (res / "frame000000.jpg").exists() or list(res.glob("frame*.jpg")) else "png"
+        super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize)
+        all_poses = read_replica_traj(root / "traj.txt", n_files)
+        self.frame_ids = _frame_indices(n_files, data)
+        self.poses = all_poses[self.frame_ids]
+        self.timestamps = self._timestamps(n_files)[self.frame_ids]
+
+    def _timestamps(self, n: int) -> np.ndarray:
+        return np.arange(n, dtype=np.float64) / REPLICA_FPS
+
+    def _load(self, i: int):
+        k = int(self.frame_ids[i])
+        cpath = self.root / "results" / f"frame{k:06d}.{self._ext}"
+        dpath = self.root / "results" / f"depth{k:06d}.png"
+        rgb = read_rgb(cpath)
+        depth = read_depth_png(dpath, self.depth_scale)
+        check_sizes(str(cpath), rgb, depth)
+        if rgb.shape[:2] != (self.raw_camera.height, self.raw_camera.width):
+            raise DataError(f"{cpath}: image is {rgb.shape[1]}x{rgb.shape[0]}, camera config says "
+                            f"{self.raw_camera.width}x{self.raw_camera.height}")
+        return rgb, depth
+
+
+def read_meta(root: str | Path) -> dict:
+    p = Path(root) / "meta.json"
+    if not p.is_file():
+        raise DataError(f"{p}: missing (expected a synthetic scene written by `evennicer synth`)")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise DataError(f"{p}: invalid JSON ({e.msg} at line {e.lineno})") from None
+
+
+def read_scene_camera(root: str | Path) -> CameraConfig:
+    p = Path(root) / "camera.yaml"
+    if not p.is_file():
+        raise DataError(f"{p}: missing (expected a synthetic scene written by `evennicer synth`)")
+    data = yaml.safe_load(p.read_text()) or {}
+    return build(CameraConfig, data.get("camera", {}), {"": str(p)}, "camera.")
+
+
+class SyntheticDataset(ReplicaDataset):
+    """A scene from ``evennicer synth``: Replica layout, camera and timestamps from its own files.
+    The scene's ``camera.yaml`` wins over the config's camera section (it describes the files)."""
+
+    name = "synthetic"
+
+    def __init__(self, cam_cfg: CameraConfig, data: DataConfig):
+        root = Path(data.path)
+        if not root.is_dir():
+            raise DataError(f"{root}: dataset folder is missing")
+        self.meta = read_meta(root)
+        scene_cam = read_scene_camera(root)
+        scene_cam.crop_edge, scene_cam.resize = cam_cfg.crop_edge, cam_cfg.resize
+        super().__init__(scene_cam, data)
+
+    def _timestamps(self, n: int) -> np.ndarray:
+        ts = np.asarray(self.meta.get("timestamps", []), dtype=np.float64)
+        if len(ts) < n:
+            fps = float(self.meta.get("fps", REPLICA_FPS))
+            return np.arange(n, dtype=np.float64) / fps
+        return ts[:n]
+
+    @property
+    def mesh_path(self) -> Path:
+        return self.root / "mesh.ply"
+
+    @property
+    def bound(self) -> list[list[float]] | None:
+        return self.meta.get("bound")

@@ -1,0 +1,86 @@
+"""Pinhole camera (OpenCV convention): intrinsics, distortion, crop/resize, rays, projection."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Intrinsics of an image of ``height`` x ``width`` pixels. Pixel (u, v) = (column, row);
+    the centre of the top-left pixel is (0, 0). ``distortion`` is OpenCV's k1 k2 p1 p2 [k3...]."""
+
+    height: int
+    width: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] = field(default_factory=tuple)
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsic matrix."""
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    def undistorted(self) -> PinholeCamera:
+        return replace(self, distortion=())
+
+    def crop(self, edge: int) -> PinholeCamera:
+        """Cut ``edge`` pixels from every border."""
+        if edge <= 0:
+            return self
+        return replace(self, height=self.height - 2 * edge, width=self.width - 2 * edge,
+                       cx=self.cx - edge, cy=self.cy - edge)
+
+    def scaled(self, height: int, width: int) -> PinholeCamera:
+        """The camera of the same image resized to ``height`` x ``width`` (pixel-area aligned)."""
+        sx, sy = width / self.width, height / self.height
+        return replace(self, height=height, width=width, fx=self.fx * sx, fy=self.fy * sy,
+                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+
+    def pixel_grid(self, height: int | None = None, width: int | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel centres of a (height, width) grid laid over this image, in this image's pixel
+        coordinates: (i + 0.5) * W / w - 0.5. Returns u (h, w), v (h, w) float64.
+        One definition shared by low-resolution renders and area down-sampling."""
+        h = height or self.height
+        w = width or self.width
+        u = (np.arange(w) + 0.5) * self.width / w - 0.5
+        v = (np.arange(h) + 0.5) * self.height / h - 0.5
+        return np.meshgrid(u, v, indexing="xy")
+
+
+def camera_rays(cam: PinholeCamera, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rays through pixels (u, v) (N,) for camera-to-world ``c2w`` (4, 4), differentiable in c2w.
+
+    Returns origins (N, 3) and directions (N, 3) with camera-frame z = 1, so the ray parameter
+    equals z-depth: ``p = o + depth * d``.
+    """
+    u = u.to(c2w.dtype)
+    v = v.to(c2w.dtype)
+    dirs = torch.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, torch.ones_like(u)], -1)
+    rays_d = dirs @ c2w[:3, :3].T
+    rays_o = c2w[:3, 3].expand(rays_d.shape)
+    return rays_o, rays_d
+
+
+def project(cam: PinholeCamera, w2c: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) -> pixels (N, 2) and camera z (N,). Points behind have z <= 0."""
+    pc = pts @ w2c[:3, :3].T + w2c[:3, 3]
+    z = pc[:, 2]
+    zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
+    uv = np.stack([cam.fx * pc[:, 0] / zs + cam.cx, cam.fy * pc[:, 1] / zs + cam.cy], -1)
+    return uv, z
+
+
+def backproject(cam: PinholeCamera, depth: np.ndarray, c2w: np.ndarray) -> np.ndarray:
+    """Depth (H, W) metres -> world points (M, 3) of the pixels with depth > 0."""
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    pc = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], -1)
+    return pc @ c2w[:3, :3].T + c2w[:3, 3]

@@ -1,0 +1,37 @@
+"""Shared fixtures. Real data lives in ../shared/data beside the checkout; tests that need it
+skip cleanly when it is absent."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+torch.set_num_threads(2)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED.is_dir():
+        pytest.skip("../shared/data is not present")
+    return SHARED
+
+
+@pytest.fixture
+def tum_slice(shared_data) -> Path:
+    p = shared_data / "tum_fr1_rpy_head"
+    if not p.is_dir():
+        pytest.skip("TUM slice not present")
+    return p
+
+
+@pytest.fixture
+def ecd_events(shared_data) -> Path:
+    p = shared_data / "ecd_events_sample" / "events.txt"
+    if not p.is_file():
+        pytest.skip("ECD sample not present")
+    return p

@@ -1,0 +1,83 @@
+import pytest
+
+from evennicer.config import load_config
+from evennicer.config.loader import dump_yaml, load_raw
+from evennicer.errors import ConfigError
+
+
+def write(p, text):
+    p.write_text(text)
+    return p
+
+
+def test_inherit_merges_key_by_key_and_replaces_lists(tmp_path):
+    write(tmp_path / "base.yaml", "tracking:\n  iters: 7\n  lr: 0.5\nevents:\n  kernel_sizes: [9, 5]\n")
+    child = write(tmp_path / "child.yaml",
+                  "inherit_from: base.yaml\ntracking:\n  iters: 3\nevents:\n  kernel_sizes: [15]\n")
+    cfg = load_config(child)
+    assert cfg.tracking.iters == 3
+    assert cfg.tracking.lr == 0.5
+    assert cfg.events.kernel_sizes == [15]
+    assert cfg.mapping.iters == 60  # dataclass default
+
+
+def test_set_override_and_int_for_float(tmp_path):
+    cfg = load_config(None, ["tracking.iters=20", "tracking.lr=1", "grid.bound=[[0,1],[0,1],[0,1]]"])
+    assert cfg.tracking.iters == 20
+    assert isinstance(cfg.tracking.lr, float)
+    assert cfg.grid.bound == [[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]]
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("tracking:\n  iterz: 3\n", "tracking.iterz: unknown key"),
+    ("tracking:\n  iters: three\n", "tracking.iters: expected int"),
+    ("tracking:\n  iters: -1\n", "tracking.iters: expected a value >= 0"),
+    ("events:\n  mode: fancy\n", "events.mode: expected one of default, paper, faithful"),
+    ("tracking: 3\n", "tracking: expected a mapping"),
+])
+def test_bad_values_name_file_and_key(tmp_path, text, needle):
+    p = write(tmp_path / "bad.yaml", text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert needle in msg
+    assert str(p.name) in msg
+    assert "\n" not in msg
+
+
+def test_error_names_the_parent_file_that_set_the_key(tmp_path):
+    write(tmp_path / "base.yaml", "mapping:\n  window: 1\n")
+    child = write(tmp_path / "child.yaml", "inherit_from: base.yaml\n")
+    with pytest.raises(ConfigError, match=r"base\.yaml: mapping\.window"):
+        load_config(child)
+
+
+def test_set_error_mentions_set():
+    with pytest.raises(ConfigError, match="--set: tracking.iters"):
+        load_config(None, ["tracking.iters=x"])
+
+
+def test_cycle_and_missing_parent(tmp_path):
+    write(tmp_path / "a.yaml", "inherit_from: b.yaml\n")
+    write(tmp_path / "b.yaml", "inherit_from: a.yaml\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_raw(tmp_path / "a.yaml")
+    write(tmp_path / "c.yaml", "inherit_from: nothere.yaml\n")
+    with pytest.raises(ConfigError, match="no such file"):
+        load_raw(tmp_path / "c.yaml")
+
+
+def test_resolved_config_round_trips(tmp_path):
+    cfg = load_config(None, ["tracking.iters=4", "events.enabled=true"])
+    p = write(tmp_path / "resolved.yaml", dump_yaml(cfg))
+    again = load_config(p)
+    assert again == cfg
+
+
+def test_bundled_configs_all_load():
+    from evennicer.config.loader import BUNDLED
+
+    names = sorted(BUNDLED.rglob("*.yaml"))
+    assert names
+    for p in names:
+        load_config(p)

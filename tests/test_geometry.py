@@ -1,0 +1,86 @@
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from evennicer.geometry import (
+    PinholeCamera,
+    c2w_to_tensor,
+    camera_rays,
+    const_speed_guess,
+    inv_se3,
+    opencv_to_opengl,
+    project,
+    quat_to_rotmat,
+    se3_exp,
+    tensor_to_c2w,
+)
+
+
+def random_pose(rng):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
+    T[:3, 3] = rng.normal(size=3)
+    return T
+
+
+def test_quaternion_round_trip_and_nonunit():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        T = torch.tensor(random_pose(rng))
+        t = c2w_to_tensor(T)
+        assert torch.allclose(tensor_to_c2w(t), T, atol=1e-10)
+        t2 = t.clone()
+        t2[:4] *= 3.0  # non-unit quaternion: implicitly normalised
+        assert torch.allclose(tensor_to_c2w(t2), T, atol=1e-10)
+
+
+def test_quat_matches_scipy():
+    q = np.array([0.3, -0.2, 0.5, 0.7])
+    q /= np.linalg.norm(q)
+    R = quat_to_rotmat(torch.tensor(q)).numpy()
+    ref = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+    assert np.allclose(R, ref)
+
+
+def test_se3_exp_small_and_large():
+    xi = torch.tensor([0.1, -0.2, 0.3, 0.0, 0.0, 0.0], dtype=torch.float64)
+    T = se3_exp(xi)
+    assert torch.allclose(T[:3, 3], xi[:3])
+    assert torch.allclose(T[:3, :3], torch.eye(3, dtype=torch.float64))
+    w = torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64)
+    T = se3_exp(torch.cat([torch.zeros(3, dtype=torch.float64), w]))
+    assert torch.allclose(T[:3, :3], torch.tensor(Rotation.from_rotvec(w.numpy()).as_matrix()), atol=1e-12)
+    # gradient finite at zero
+    xi0 = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    se3_exp(xi0).sum().backward()
+    assert torch.isfinite(xi0.grad).all()
+
+
+def test_const_speed_exact_on_constant_velocity():
+    rng = np.random.default_rng(1)
+    step = random_pose(rng)
+    step[:3, 3] *= 0.05
+    P0 = random_pose(rng)
+    P1 = step @ P0
+    P2 = step @ P1
+    assert np.allclose(const_speed_guess(P1, P0), P2)
+    assert np.allclose(inv_se3(P0) @ P0, np.eye(4))
+
+
+def test_opengl_conversion_involutive():
+    T = random_pose(np.random.default_rng(2))
+    assert np.allclose(opencv_to_opengl(opencv_to_opengl(T)), T)
+
+
+def test_rays_match_projection():
+    cam = PinholeCamera(48, 64, 50.0, 52.0, 31.5, 23.5)
+    rng = np.random.default_rng(3)
+    c2w = random_pose(rng)
+    u = torch.tensor([0.0, 10.0, 63.0, 31.5])
+    v = torch.tensor([0.0, 40.0, 47.0, 23.5])
+    o, d = camera_rays(cam, torch.tensor(c2w), u, v)
+    depth = torch.tensor([1.0, 2.0, 0.5, 3.0], dtype=torch.float64)
+    pts = (o + d * depth[:, None]).numpy()
+    uv, z = project(cam, inv_se3(c2w), pts)
+    assert np.allclose(uv[:, 0], u.numpy()) and np.allclose(uv[:, 1], v.numpy())
+    assert np.allclose(z, depth.numpy())
