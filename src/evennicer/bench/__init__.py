@@ -1,0 +1,1 @@
+"""Layer 6: benchmark suites, executors (local, Ray), tables and charts."""

@@ -1,0 +1,1 @@
+"""Procedural Replica-like scenes with ground truth (meshes, trajectories, ray-cast renders)."""

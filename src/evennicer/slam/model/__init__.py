@@ -1,0 +1,1 @@
+"""Scene model: feature grids, decoders, trilinear lookup."""
