@@ -1,0 +1,90 @@
+"""Absolute trajectory error with evo (SE(3) Umeyama alignment, no scale), in metres.
+
+``ate(est, gt)`` is the paper's metric (NICE-SLAM's ``eval_ate.py``: rotation + translation
+alignment on the camera centres, no scale; papers multiply by 100 for cm). The unaligned error is
+reported too, because the first estimated pose is the ground truth, so an unaligned ATE is also
+meaningful and cannot hide a global drift.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from ..errors import DataError
+
+STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max")
+
+
+def _trajectory(poses: np.ndarray, timestamps: np.ndarray):
+    from evo.core.trajectory import PoseTrajectory3D
+
+    return PoseTrajectory3D(poses_se3=[np.asarray(p, dtype=np.float64) for p in poses],
+                            timestamps=np.asarray(timestamps, dtype=np.float64))
+
+
+def valid_pose_mask(poses: np.ndarray) -> np.ndarray:
+    """(N,) bool: poses with only finite entries (ScanNet-style GT gaps are masked, §11.2)."""
+    return np.all(np.isfinite(np.asarray(poses).reshape(len(poses), -1)), axis=1)
+
+
+def ate(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None, *,
+        align: bool = True, max_diff: float = 0.01) -> dict:
+    """ATE of estimated c2w poses ``est`` (N, 4, 4) against ``gt`` (M, 4, 4), metres.
+
+    Poses are associated by ``timestamps`` ((N,) shared by both, or None = frame index) with
+    evo's nearest-time matcher; GT poses with NaN/inf are dropped. With ``align`` the estimate
+    is moved by the SE(3) Umeyama transform (no scale) that best fits its camera centres to the
+    GT's. Returns ``rmse mean median std min max`` (m), ``errors`` (K,) per associated frame,
+    ``timestamps`` (K,), ``aligned_positions`` (K, 3), ``gt_positions`` (K, 3), ``alignment``
+    (4, 4) applied to the estimate, and ``n`` (K).
+    """
+    from evo.core import metrics, sync
+
+    est = np.asarray(est, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if est.ndim != 3 or est.shape[1:] != (4, 4) or gt.ndim != 3 or gt.shape[1:] != (4, 4):
+        raise DataError(f"ate: expected (N,4,4) poses, got est {est.shape} and gt {gt.shape}")
+    ts = np.arange(len(est), dtype=np.float64) if timestamps is None else np.asarray(timestamps, float)
+    if len(est) != len(gt) or len(ts) != len(est):
+        raise DataError(f"ate: {len(est)} estimated poses, {len(gt)} GT poses and {len(ts)} timestamps;"
+                        " expected one of each per frame")
+    keep = valid_pose_mask(gt) & valid_pose_mask(est)
+    if keep.sum() < 3 and align:
+        raise DataError(f"ate: only {int(keep.sum())} frames with finite poses; alignment needs >= 3")
+    if keep.sum() == 0:
+        raise DataError("ate: no frame with finite poses")
+    traj_gt = _trajectory(gt[keep], ts[keep])
+    traj_est = _trajectory(est[keep], ts[keep])
+    traj_gt, traj_est = sync.associate_trajectories(traj_gt, traj_est, max_diff=max_diff)
+    traj_est = copy.deepcopy(traj_est)
+    T = np.eye(4)
+    if align:
+        r, t, _ = traj_est.align(traj_gt, correct_scale=False)
+        T[:3, :3], T[:3, 3] = r, t
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((traj_gt, traj_est))
+    stats = ape.get_all_statistics()
+    out = {k: float(stats[k]) for k in STAT_KEYS}
+    out.update(errors=np.asarray(ape.error, dtype=np.float64), timestamps=np.asarray(traj_gt.timestamps),
+               aligned_positions=np.asarray(traj_est.positions_xyz),
+               gt_positions=np.asarray(traj_gt.positions_xyz), alignment=T, n=int(len(ape.error)))
+    return out
+
+
+def ate_summary(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None) -> dict:
+    """Both variants in centimetres, JSON-ready: ``{"aligned": {rmse_cm, ...}, "unaligned": {...},
+    "n": K}`` plus the per-frame aligned errors in cm (``errors_cm``) and ``timestamps``."""
+    res = {}
+    curves = {}
+    for name, al in (("aligned", True), ("unaligned", False)):
+        r = ate(est, gt, timestamps, align=al)
+        res[name] = {f"{k}_cm": 100.0 * r[k] for k in STAT_KEYS}
+        curves[name] = r
+    res["n"] = curves["aligned"]["n"]
+    res["alignment"] = curves["aligned"]["alignment"].tolist()
+    res["errors_cm"] = (100.0 * curves["aligned"]["errors"]).tolist()
+    res["errors_unaligned_cm"] = (100.0 * curves["unaligned"]["errors"]).tolist()
+    res["timestamps"] = curves["aligned"]["timestamps"].tolist()
+    return res
