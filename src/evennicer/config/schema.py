@@ -189,11 +189,20 @@ class EventsConfig:
 
 @dataclass
 class EvalConfig:
+    """``evennicer eval``. Depth-L1 views are CPU-sized by default (the paper: 1000 views, 500 px)."""
+
     mesh_samples: int = opt(200000, lo=100)
     completion_threshold: float = opt(0.05, lo=0.0, doc="m")
-    depth_views: int = opt(1000, lo=0)
-    depth_view_size: int = opt(500, lo=8)
+    depth_views: int = opt(100, lo=0, doc="virtual views for depth L1 (the paper: 1000)")
+    depth_view_size: int = opt(200, lo=8, doc="view side in px, f = 300*size/500 (the paper: 500)")
+    depth_view_unseen_max: float = opt(0.01, lo=0.0, hi=1.0,
+                                       doc="max fraction of a view's pixels on GT surface never seen")
+    depth_view_max_tries: int = opt(20, lo=1, doc="draws per wanted view before giving up")
+    depth_far: float = opt(20.0, lo=0.0, doc="m; depth beyond counts as no hit (0)")
+    cull_max_edge: float = opt(0.1, lo=0.0, doc="m; meshes subdivided to this edge before culling")
+    cull_max_views: int = opt(300, lo=1, doc="GT frustums used for culling (evenly subsampled)")
     icp: bool = opt(False, doc="ICP-align the mesh before 3D metrics (the original does)")
+    icp_threshold: float = opt(0.1, lo=0.0, doc="m")
     psnr_frames: int = opt(10, lo=0, doc="frames rendered for PSNR/SSIM")
     seed: int = opt(0)
 
