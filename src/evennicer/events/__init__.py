@@ -1,1 +1,40 @@
 """Layer 3: event simulator, event I/O, event images and event generators (analytic, U-Net)."""
+
+from .images import (
+    area_mean,
+    area_sum,
+    gaussian_blur,
+    gaussian_blur_uint8,
+    gaussian_kernel,
+    integrate,
+    integrate_windows,
+    nearest_downsample,
+)
+from .io import (
+    EventImages,
+    EventImageWriter,
+    EventStreamWriter,
+    attach_events,
+    read_event_png,
+    read_events,
+    write_event_images_h5,
+    write_event_png,
+    write_event_pngs,
+    write_events_h5,
+)
+from .simulator import (
+    Events,
+    EventSimulator,
+    esim_py_pair,
+    log_intensity,
+    pair_counts,
+    simulate_sequence,
+)
+
+__all__ = [
+    "EventImageWriter", "EventImages", "EventSimulator", "EventStreamWriter", "Events", "area_mean",
+    "area_sum", "attach_events", "esim_py_pair", "gaussian_blur", "gaussian_blur_uint8",
+    "gaussian_kernel", "integrate", "integrate_windows", "log_intensity", "nearest_downsample",
+    "pair_counts", "read_event_png", "read_events", "simulate_sequence", "write_event_images_h5",
+    "write_event_png", "write_event_pngs", "write_events_h5",
+]

@@ -1,0 +1,572 @@
+"""Event data I/O: raw event files, stored event images, the authors' PNG event images, and
+:func:`attach_events`, which gives a dataset its ``event_source``.
+
+Raw events (:func:`read_events`): ECD text (``t x y p`` per line, t in seconds, p 0/1), DSEC-layout
+HDF5 (``events/{x,y,t,p}`` with t in microseconds relative to ``t_offset``, ``ms_to_idx``), NumPy
+``.npz`` (arrays x, y, t, p) or ``.npy`` (a structured array with fields x, y, t, p, or an
+(N, 4) array with columns x, y, t, p). In ``.npy``/``.npz`` a float ``t`` is seconds and an
+integer ``t`` is microseconds. Polarities 0/1 or -1/+1 become int8 -1/+1.
+
+Bad input raises a one-line :class:`DataError` naming the file: an empty file, negative or
+non-finite timestamps, timestamps that decrease (``sort=True`` sorts them, stably), coordinates
+outside the sensor when its size is known (``clip=True`` drops those events), negative or
+non-integer coordinates, polarities other than 0/1/-1, a truncated or foreign HDF5.
+
+Stored event images (``events/event_images.h5``): dataset ``counts`` (N, 2, H, W) int32 (entry i =
+events in (t_{i-1}, t_i], entry 0 = zeros), dataset ``timestamps`` (N,) float64 s, attributes
+``c_pos``, ``c_neg``, ``mode``, ``sampling`` and the other simulator settings.
+
+Authors' PNGs (reference section 9.2): ``<scene>_frame%06d_%06d.png`` for the pair (i, i+1),
+written with cv2 so the file's B = positive, G = negative, R = 0, uint8 (counts above 255 are
+clipped, where the original wrapped); reading gives (2, H, W) int32 [neg, pos]. N frames have
+N - 1 files; frame 0 gets zeros.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import DataError
+from ..runs import atomic_path
+from .images import area_sum, integrate
+from .simulator import Events
+
+H5_SUFFIXES = (".h5", ".hdf5", ".hdf")
+
+
+# --------------------------------------------------------------------------- raw events: read
+
+
+def read_events(path: str | Path, *, height: int | None = None, width: int | None = None,
+                sort: bool = False, clip: bool = False) -> Events:
+    """Read a raw event file (ECD text, DSEC HDF5, .npy, .npz) -> :class:`Events` (sorted by t).
+
+    height/width: the sensor size, if known (an HDF5 written by us stores it). ``sort``: sort
+    unsorted timestamps instead of failing. ``clip``: drop events outside the sensor instead of
+    failing."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: event file is missing")
+    if p.stat().st_size == 0:
+        raise DataError(f"{p}: event file is empty")
+    suf = p.suffix.lower()
+    if suf in H5_SUFFIXES:
+        x, y, t, pol, h, w = _read_h5(p)
+    elif suf == ".npz":
+        x, y, t, pol = _read_npz(p)
+        h = w = None
+    elif suf == ".npy":
+        x, y, t, pol = _read_npy(p)
+        h = w = None
+    else:
+        x, y, t, pol = _read_text(p)
+        h = w = None
+    height = height if height is not None else h
+    width = width if width is not None else w
+    return _validated(p, x, y, t, pol, height, width, sort, clip)
+
+
+def _read_text(p: Path):
+    """ECD ``t x y p`` lines; ``#`` comment lines are skipped."""
+    try:
+        text = p.read_text()
+    except UnicodeDecodeError:
+        raise DataError(f"{p}: not a text event file (expected 't x y p' lines, or .h5/.npy/.npz)") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise DataError(f"{p}: no events (expected 't x y p' lines)")
+    body = "\n".join(lines)
+    try:
+        vals = np.array(body.split(), dtype=np.float64)
+    except ValueError:
+        vals = None
+    if vals is None or vals.size != 4 * len(lines):
+        _first_bad_text_line(p, text)
+    a = vals.reshape(-1, 4)
+    return a[:, 1], a[:, 2], a[:, 0], a[:, 3]
+
+
+def _first_bad_text_line(p: Path, text: str) -> None:
+    for ln, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        if len(parts) != 4:
+            raise DataError(f"{p}:{ln}: expected 4 values 't x y p', got {len(parts)}")
+        try:
+            [float(v) for v in parts]
+        except ValueError:
+            raise DataError(f"{p}:{ln}: expected numbers 't x y p', got {s[:60]!r}") from None
+    raise DataError(f"{p}: cannot parse events")  # pragma: no cover
+
+
+def _read_npz(p: Path):
+    try:
+        with np.load(p) as z:
+            missing = [k for k in ("x", "y", "t", "p") if k not in z.files]
+            if missing:
+                raise DataError(f"{p}: missing arrays {', '.join(missing)} (expected x, y, t, p)")
+            x, y, t, pol = (np.asarray(z[k]) for k in ("x", "y", "t", "p"))
+    except (OSError, ValueError) as e:
+        raise DataError(f"{p}: cannot read .npz ({str(e).splitlines()[0]})") from None
+    if not (len(x) == len(y) == len(t) == len(pol)):
+        raise DataError(f"{p}: arrays x, y, t, p have different lengths")
+    return x, y, _t_seconds(t), pol
+
+
+def _read_npy(p: Path):
+    try:
+        a = np.load(p, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise DataError(f"{p}: cannot read .npy ({str(e).splitlines()[0]})") from None
+    if a.dtype.names:
+        missing = [k for k in ("x", "y", "t", "p") if k not in a.dtype.names]
+        if missing:
+            raise DataError(f"{p}: structured array lacks fields {', '.join(missing)}")
+        return a["x"], a["y"], _t_seconds(a["t"]), a["p"]
+    if a.ndim != 2 or a.shape[1] != 4:
+        raise DataError(f"{p}: expected a structured array (x, y, t, p) or an (N, 4) array "
+                        f"with columns x, y, t, p, got shape {a.shape}")
+    return a[:, 0], a[:, 1], _t_seconds(a[:, 2]), a[:, 3]
+
+
+def _t_seconds(t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t)
+    if np.issubdtype(t.dtype, np.integer):
+        return t.astype(np.float64) * 1e-6
+    return t.astype(np.float64)
+
+
+def _read_h5(p: Path):
+    import h5py
+
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        raise DataError(f"{p}: cannot open HDF5 (truncated or not HDF5: {str(e).splitlines()[0]})") from None
+    try:
+        with f:
+            g = f.get("events")
+            if g is None or not all(k in g for k in ("x", "y", "t", "p")):
+                raise DataError(f"{p}: expected DSEC layout with datasets events/x, events/y, "
+                                "events/t (us), events/p")
+            x, y, t_us, pol = (np.asarray(g[k][()]) for k in ("x", "y", "t", "p"))
+            t_off = int(np.asarray(f["t_offset"][()]).item()) if "t_offset" in f else 0
+            h = int(f.attrs["height"]) if "height" in f.attrs else None
+            w = int(f.attrs["width"]) if "width" in f.attrs else None
+    except OSError as e:
+        raise DataError(f"{p}: cannot read HDF5 data (truncated? {str(e).splitlines()[0]})") from None
+    if not (len(x) == len(y) == len(t_us) == len(pol)):
+        raise DataError(f"{p}: events/x, y, t, p have different lengths")
+    t = (t_us.astype(np.int64) + t_off).astype(np.float64) * 1e-6
+    return x, y, t, pol, h, w
+
+
+def _validated(p: Path, x, y, t, pol, height, width, sort: bool, clip: bool) -> Events:
+    x = np.asarray(x)
+    y = np.asarray(y)
+    t = np.asarray(t, dtype=np.float64)
+    pol = np.asarray(pol)
+    n = len(t)
+    if n == 0:
+        raise DataError(f"{p}: no events")
+    if not np.all(np.isfinite(t)):
+        raise DataError(f"{p}: event {int(np.argmin(np.isfinite(t)))} has a non-finite timestamp")
+    if t.min() < 0:
+        raise DataError(f"{p}: event {int(np.argmax(t < 0))} has a negative timestamp {t.min():g} s")
+    for name, v in (("x", x), ("y", y)):
+        if np.issubdtype(v.dtype, np.floating) and not np.all(v == np.floor(v)):
+            raise DataError(f"{p}: event {int(np.argmax(v != np.floor(v)))}: {name} is not an integer")
+        if v.min() < 0:
+            raise DataError(f"{p}: event {int(np.argmax(v < 0))}: negative {name} coordinate")
+    pv = pol.astype(np.float64)
+    bad = ~np.isin(pv, (0.0, 1.0, -1.0))
+    if bad.any():
+        raise DataError(f"{p}: event {int(np.argmax(bad))}: polarity {pv[bad][0]:g}, expected 0/1 or -1/+1")
+    xi = x.astype(np.int64)
+    yi = y.astype(np.int64)
+    if width is not None and height is not None:
+        out = (xi >= width) | (yi >= height)
+        if out.any():
+            if not clip:
+                k = int(np.argmax(out))
+                raise DataError(f"{p}: event {k} at (x={xi[k]}, y={yi[k]}) lies outside the "
+                                f"{width}x{height} sensor ({int(out.sum())} such events; "
+                                "clip=True drops them)")
+            keep = ~out
+            xi, yi, t, pv = xi[keep], yi[keep], t[keep], pv[keep]
+            if len(t) == 0:
+                raise DataError(f"{p}: no events inside the {width}x{height} sensor")
+    elif max(xi.max(), yi.max()) > 65535:
+        raise DataError(f"{p}: coordinates above 65535")
+    d = np.diff(t)
+    if len(d) and d.min() < 0:
+        if not sort:
+            k = int(np.argmax(d < 0)) + 1
+            raise DataError(f"{p}: timestamps decrease at event {k} ({t[k]:.9g} s after {t[k - 1]:.9g} s); "
+                            "sort=True sorts them")
+        order = np.argsort(t, kind="stable")
+        xi, yi, t, pv = xi[order], yi[order], t[order], pv[order]
+    return Events(xi, yi, t, np.where(pv > 0, 1, -1), height, width)
+
+
+# --------------------------------------------------------------------------- raw events: write
+
+
+def _ms_to_idx(t_rel_us: np.ndarray) -> np.ndarray:
+    n_ms = int(t_rel_us[-1] // 1000) + 2 if len(t_rel_us) else 1
+    return np.searchsorted(t_rel_us, np.arange(n_ms, dtype=np.int64) * 1000, side="left").astype(np.uint64)
+
+
+def _h5_kwargs(compression: str | None) -> dict:
+    if compression is None:
+        return {}
+    if compression == "gzip":
+        return {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+    if compression == "lzf":
+        return {"compression": "lzf", "shuffle": True}
+    raise ValueError(f"compression must be gzip, lzf or None, got {compression!r}")
+
+
+def write_events_h5(path: str | Path, events: Events, height: int, width: int, *,
+                    compression: str | None = "gzip", t_offset_us: int = 0,
+                    attrs: dict[str, Any] | None = None) -> Path:
+    """Write events in the DSEC layout, atomically: ``events/x`` uint16, ``events/y`` uint16,
+    ``events/t`` int64 us relative to ``t_offset`` (int64 us), ``events/p`` uint8 (1 = positive),
+    ``ms_to_idx`` uint64 (first event at or after each millisecond), root attributes ``height``,
+    ``width`` and ``attrs``."""
+    with EventStreamWriter(path, height, width, compression=compression, t_offset_us=t_offset_us,
+                           attrs=attrs) as wr:
+        wr.append(events)
+    return Path(path)
+
+
+class EventStreamWriter:
+    """Append events chunk by chunk to a DSEC-layout HDF5 (for sequences too big for memory).
+    Written to a temporary file and renamed on a clean ``close()``; an exception leaves nothing."""
+
+    def __init__(self, path: str | Path, height: int, width: int, *, compression: str | None = "gzip",
+                 t_offset_us: int = 0, attrs: dict[str, Any] | None = None, chunk: int = 1 << 18):
+        import h5py
+
+        self.path = Path(path)
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        self.f = h5py.File(tmp, "w")
+        kw = _h5_kwargs(compression)
+        g = self.f.create_group("events")
+        self.ds = {k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(chunk,), **kw)
+                   for k, dt in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.uint8))}
+        self.f.create_dataset("t_offset", data=np.int64(t_offset_us))
+        self.f.attrs["height"] = int(height)
+        self.f.attrs["width"] = int(width)
+        for k, v in (attrs or {}).items():
+            self.f.attrs[k] = v
+        self.t_offset = int(t_offset_us)
+        self.n = 0
+        self.last_t = None
+        self._ms: list[np.ndarray] = []
+        self._next_ms = 0
+
+    def append(self, ev: Events) -> None:
+        m = len(ev)
+        if m == 0:
+            return
+        t_rel = np.rint(ev.t * 1e6).astype(np.int64) - self.t_offset
+        if (self.last_t is not None and t_rel[0] < self.last_t) or np.any(np.diff(t_rel) < 0):
+            raise DataError(f"{self.path}: events appended out of time order")
+        if t_rel[0] < 0:
+            raise DataError(f"{self.path}: event before t_offset")
+        for k, v in (("x", ev.x), ("y", ev.y), ("t", t_rel), ("p", (ev.p > 0).astype(np.uint8))):
+            d = self.ds[k]
+            d.resize((self.n + m,))
+            d[self.n:] = v
+        last_ms = int(t_rel[-1] // 1000)
+        if last_ms >= self._next_ms:
+            ms = np.arange(self._next_ms, last_ms + 1, dtype=np.int64) * 1000
+            self._ms.append(self.n + np.searchsorted(t_rel, ms, side="left"))
+            self._next_ms = last_ms + 1
+        self.n += m
+        self.last_t = int(t_rel[-1])
+
+    def close(self) -> None:
+        tail = np.array([self.n], dtype=np.int64)  # the millisecond after the last event
+        ms = np.concatenate(self._ms + [tail]) if self._ms else tail
+        self.f.create_dataset("ms_to_idx", data=ms.astype(np.uint64))
+        self.f.close()
+        self._stack.close()
+
+    def abort(self) -> None:
+        with contextlib.suppress(Exception):
+            self.f.close()
+        self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+    def __enter__(self) -> EventStreamWriter:
+        return self
+
+    def __exit__(self, et, e, tb) -> None:
+        if et is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def write_events_npz(path: str | Path, events: Events) -> Path:
+    """Arrays x, y (uint16), t (float64 s), p (int8 +-1), atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, x=events.x, y=events.y, t=events.t, p=events.p)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------- event images (HDF5)
+
+
+class EventImageWriter:
+    """Writes ``event_images.h5`` frame by frame: ``counts`` (N, 2, H, W) int32, chunk per frame,
+    compressed; ``timestamps`` (N,) float64; ``attrs``. Atomic like :class:`EventStreamWriter`."""
+
+    def __init__(self, path: str | Path, timestamps: np.ndarray, height: int, width: int, *,
+                 attrs: dict[str, Any] | None = None, compression: str | None = "gzip"):
+        import h5py
+
+        self.path = Path(path)
+        ts = np.asarray(timestamps, dtype=np.float64)
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        self.f = h5py.File(tmp, "w")
+        self.counts = self.f.create_dataset("counts", shape=(len(ts), 2, height, width), dtype=np.int32,
+                                            chunks=(1, 2, height, width), **_h5_kwargs(compression))
+        self.f.create_dataset("timestamps", data=ts)
+        self.f.attrs["height"] = int(height)
+        self.f.attrs["width"] = int(width)
+        self.f.attrs["layout"] = "counts[i] = events in (t[i-1], t[i]], channels [neg, pos]; counts[0] = 0"
+        for k, v in (attrs or {}).items():
+            self.f.attrs[k] = v
+
+    def write(self, i: int, counts: np.ndarray) -> None:
+        self.counts[i] = np.asarray(counts, dtype=np.int32)
+
+    def close(self) -> None:
+        self.f.close()
+        self._stack.close()
+
+    def __enter__(self) -> EventImageWriter:
+        return self
+
+    def __exit__(self, et, e, tb) -> None:
+        if et is None:
+            self.close()
+        else:
+            with contextlib.suppress(Exception):
+                self.f.close()
+            self._stack.__exit__(et, e, tb)
+
+
+def write_event_images_h5(path: str | Path, counts: np.ndarray, timestamps: np.ndarray,
+                          attrs: dict[str, Any] | None = None) -> Path:
+    c = np.asarray(counts)
+    with EventImageWriter(path, timestamps, c.shape[2], c.shape[3], attrs=attrs) as wr:
+        for i in range(len(c)):
+            wr.write(i, c[i])
+    return Path(path)
+
+
+class EventImages:
+    """Reader of ``event_images.h5``: ``len()``, ``[i] -> (2, H, W) int32``, ``timestamps``,
+    ``attrs``, ``height``, ``width``. Opens the file lazily (safe to pickle before first use)."""
+
+    def __init__(self, path: str | Path):
+        import h5py
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise DataError(f"{self.path}: event image file is missing")
+        try:
+            with h5py.File(self.path, "r") as f:
+                if "counts" not in f:
+                    raise DataError(f"{self.path}: no dataset 'counts' (expected (N, 2, H, W) event images)")
+                shp = f["counts"].shape
+                if len(shp) != 4 or shp[1] != 2:
+                    raise DataError(f"{self.path}: counts has shape {shp}, expected (N, 2, H, W)")
+                self.timestamps = np.asarray(f["timestamps"][()]) if "timestamps" in f else None
+                self.attrs = {k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()}
+        except OSError as e:
+            raise DataError(f"{self.path}: cannot open HDF5 (truncated or not HDF5: "
+                            f"{str(e).splitlines()[0]})") from None
+        self.n, _, self.height, self.width = (int(s) for s in shp)
+        self._f = None
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        import h5py
+
+        if self._f is None:
+            self._f = h5py.File(self.path, "r")
+        try:
+            return np.asarray(self._f["counts"][i], dtype=np.int32)
+        except OSError as e:
+            raise DataError(f"{self.path}: cannot read counts[{i}] ({str(e).splitlines()[0]})") from None
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_f"] = None
+        return d
+
+
+# --------------------------------------------------------------------------- authors' PNGs
+
+PNG_RE = re.compile(r"^(?P<scene>.*)_frame(?P<a>\d{6})_(?P<b>\d{6})\.png$")
+
+
+def event_png_name(scene: str, i: int) -> str:
+    """Name of the PNG with the events between frames i and i + 1."""
+    return f"{scene}_frame{i:06d}_{i + 1:06d}.png"
+
+
+def write_event_png(path: str | Path, counts: np.ndarray) -> None:
+    """(2, H, W) [neg, pos] -> PNG with B = pos, G = neg, R = 0 (uint8, values above 255 clipped),
+    uncompressed like the authors' files; atomic."""
+    import cv2
+
+    c = np.clip(np.asarray(counts), 0, 255).astype(np.uint8)
+    arr = np.stack([c[1], c[0], np.zeros_like(c[0])], axis=-1)  # written as BGR
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), arr, [cv2.IMWRITE_PNG_COMPRESSION, 0]):
+            raise DataError(f"{path}: cannot write PNG")
+
+
+def read_event_png(path: str | Path) -> np.ndarray:
+    """The loader's reading: cv2 BGR -> RGB [0, neg, pos] -> channels [1:] -> (2, H, W) int32."""
+    import cv2
+
+    p = str(path)
+    if not os.path.isfile(p):
+        raise DataError(f"{p}: event PNG is missing")
+    img = cv2.imread(p, cv2.IMREAD_COLOR)
+    if img is None:
+        raise DataError(f"{p}: cannot decode event PNG")
+    rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(rgb[..., 1:].transpose(2, 0, 1)).astype(np.int32)
+
+
+def write_event_pngs(folder: str | Path, scene: str, counts: Iterable[np.ndarray]) -> list[Path]:
+    """counts[i] (events of frame i, [0] = zeros) -> N - 1 files, file i = counts[i + 1]."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i, c in enumerate(counts):
+        if i == 0:
+            continue
+        p = folder / event_png_name(scene, i - 1)
+        write_event_png(p, c)
+        out.append(p)
+    return out
+
+
+def list_event_pngs(folder: str | Path) -> list[Path]:
+    """``*frame*.png`` in ``folder``, sorted by name (= time order), as the authors' loader does."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DataError(f"{folder}: event PNG folder is missing")
+    return sorted(p for p in folder.glob("*frame*.png"))
+
+
+# --------------------------------------------------------------------------- attach to a dataset
+
+
+def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int, int]) -> np.ndarray:
+    """Sum of raw event images a+1..b (events of the raw frames after a up to b)."""
+    out = np.zeros((2, *shape), np.int32)
+    for k in range(a + 1, b + 1):
+        out += get(k)
+    return out
+
+
+def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
+    """Give ``dataset`` an ``event_source(i) -> (2, h, w)`` for its frames and return it.
+
+    ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file
+    (integrated over (t_{i-1}, t_i] between the dataset's timestamps); default
+    ``dataset.root / "events" / "event_images.h5"``. Event images are per raw frame; a dataset
+    that skips frames (``frame_ids`` with start/stride) gets the sum over the skipped intervals.
+    Frame 0 of the dataset gets zeros. If the dataset crops (``crop_edge``) or resizes, the events
+    are cropped the same way and area-summed to the frame size (int32 for integer factors, float32
+    counts otherwise). Lens undistortion is not applied to events."""
+    root = getattr(dataset, "root", None)
+    if path is None:
+        if root is None:
+            raise DataError("attach_events: dataset has no root folder; pass the event path")
+        path = Path(root) / "events" / "event_images.h5"
+    path = Path(path)
+    raw = dataset.raw_camera
+    raw_hw = (int(raw.height), int(raw.width))
+    n = len(dataset)
+    frame_ids = np.asarray(getattr(dataset, "frame_ids", np.arange(n)), dtype=np.int64)
+
+    if path.is_dir():
+        files = list_event_pngs(path)
+        need = int(frame_ids.max()) if n else 0
+        if len(files) < need:
+            raise DataError(f"{path}: {len(files)} event PNGs, expected at least {need} "
+                            "(one per frame pair)")
+
+        def get_raw(k: int) -> np.ndarray:
+            return read_event_png(files[k - 1])
+
+        raw_source = "png"
+    elif path.suffix.lower() in H5_SUFFIXES and _is_event_images_h5(path):
+        imgs = EventImages(path)
+        need = int(frame_ids.max()) + 1 if n else 0
+        if len(imgs) < need:
+            raise DataError(f"{path}: {len(imgs)} event images, expected at least {need} (one per frame)")
+        get_raw = imgs.__getitem__
+        raw_source = "h5"
+    else:
+        ev = read_events(path, height=raw_hw[0], width=raw_hw[1])
+        ts = np.asarray(dataset.timestamps, dtype=np.float64)
+        raw_source = "raw"
+
+    def crop_resize(c: np.ndarray) -> np.ndarray:
+        if c.shape[-2:] != raw_hw:
+            raise DataError(f"{path}: event images are {c.shape[-1]}x{c.shape[-2]}, the dataset's raw "
+                            f"frames are {raw_hw[1]}x{raw_hw[0]}")
+        e = int(getattr(dataset, "crop_edge", 0) or 0)
+        if e:
+            c = c[:, e:-e, e:-e]
+        h, w = int(dataset.camera.height), int(dataset.camera.width)
+        if c.shape[-2:] != (h, w):
+            c = area_sum(c, h, w)
+        return c
+
+    def source(i: int) -> np.ndarray:
+        if i == 0:
+            return np.zeros((2, int(dataset.camera.height), int(dataset.camera.width)), np.int32)
+        if raw_source == "raw":
+            c = integrate(ev.x, ev.y, ev.t, ev.p, ts[i - 1], ts[i], raw_hw[0], raw_hw[1], right=True)
+        else:
+            c = _sum_raw(get_raw, int(frame_ids[i - 1]), int(frame_ids[i]), raw_hw)
+        return crop_resize(c)
+
+    dataset.event_source = source
+    return dataset
+
+
+def _is_event_images_h5(path: Path) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return "counts" in f
+    except OSError:
+        raise DataError(f"{path}: cannot open HDF5 (truncated or not HDF5)") from None
