@@ -1,1 +1,44 @@
-"""Procedural Replica-like scenes with ground truth (meshes, trajectories, ray-cast renders)."""
+"""Procedural Replica-like scenes with ground truth (meshes, trajectories, ray-cast renders).
+
+Public API::
+
+    generate(preset, out, *, frames=300, width=320, height=180, speed=1.0, fast=False, seed=0,
+             force=False, preview=False, progress=True) -> Path
+    load_scene(dataset_dir) -> Scene
+    Scene.render(c2w (4,4), camera, supersample=2) -> rgb (H,W,3) f32 [0,1], depth (H,W) f32 m
+    Scene.pose_at(t) -> (4,4) | (N,4,4);  Scene.mesh, Scene.bound, Scene.camera, Scene.timestamps
+    PRESETS: the eight preset names;  build_scene(preset | "bare", seed, ...) -> Scene (no files)
+"""
+
+from .generate import (
+    DEPTH_SCALE,
+    FPS,
+    GENERATOR_VERSION,
+    build_scene,
+    camera_speed,
+    default_camera,
+    generate,
+    load_scene,
+)
+from .presets import BARE, PRESETS, bare_spec, build_spec
+from .scene import Scene
+from .trajectory import Trajectory, generate_trajectory, motion_stats
+
+__all__ = [
+    "BARE",
+    "DEPTH_SCALE",
+    "FPS",
+    "GENERATOR_VERSION",
+    "PRESETS",
+    "Scene",
+    "Trajectory",
+    "bare_spec",
+    "build_scene",
+    "build_spec",
+    "camera_speed",
+    "default_camera",
+    "generate",
+    "generate_trajectory",
+    "load_scene",
+    "motion_stats",
+]

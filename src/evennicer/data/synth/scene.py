@@ -1,0 +1,306 @@
+"""A procedural scene: primitives -> one Open3D ray-casting scene, textures, ground-truth mesh.
+
+A scene spec is a JSON-serialisable dict::
+
+    {"room": [W, D, H], "primitives": [prim, ...]}
+
+with each ``prim`` = ``{"name", "kind": room|box|cylinder|sphere, "center": [x, y, z],
+"size": [sx, sy, sz] (full extents; cylinder/sphere: diameter, diameter, height),
+"yaw": radians about world z, "tex": texture | "faces": [texture per face]}``. Box and room
+faces are ordered -x, +x, -y, +y, -z, +z; cylinder faces side, bottom, top. World frame: z up,
+floor at z = 0, room centred on x = y = 0.
+
+Rendering casts k x k rays per pixel (regular sub-pixel grid) for the colour, which is their
+mean; depth is the z-depth of the ray through the pixel centre (exact, one ray), cast separately
+when k is even. Ray directions have camera-frame z = 1, so the hit parameter is the z-depth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+
+from ...geometry import PinholeCamera
+from .shapes import PART_CYL_BOTTOM, PART_CYL_SIDE, PART_CYL_TOP, primitive_mesh, yaw_matrix
+from .textures import albedo
+
+MESH_EDGE = 0.08  # metres, grid edge of planar faces
+_LIGHTS = np.array([[0.35, 0.55, 0.76], [-0.62, -0.25, 0.35]])
+_LIGHTS /= np.linalg.norm(_LIGHTS, axis=1, keepdims=True)
+_LIGHT_W = np.array([0.42, 0.16])
+_AMBIENT = 0.48
+_S_AX = np.array([1, 0, 0])
+_T_AX = np.array([2, 2, 1])
+
+
+def shading(normals: np.ndarray) -> np.ndarray:
+    """View-independent Lambertian shading (M,) of world normals (M, 3): ambient + two lights."""
+    return _AMBIENT + (np.clip(normals @ _LIGHTS.T, 0.0, None) * _LIGHT_W).sum(1)
+
+
+def _face_coords(
+    kind: str, size, p: np.ndarray, part: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Surface coordinates s, t (M,) in metres and the local normal (M, 3) of local points p (M, 3)
+    on a primitive of ``kind``; ``part`` (M,) from :mod:`.shapes`."""
+    m = len(p)
+    n = np.zeros((m, 3))
+    rows = np.arange(m)
+    if kind in ("box", "room"):
+        axis = part.astype(np.int64) // 2
+        sign = np.where(part % 2 == 1, 1.0, -1.0)
+        s = p[rows, _S_AX[axis]]
+        t = p[rows, _T_AX[axis]]
+        n[rows, axis] = -sign if kind == "room" else sign
+        return s, t, n
+    if kind == "cylinder":
+        r = size[0] / 2
+        side = part == PART_CYL_SIDE
+        ang = np.arctan2(p[:, 1], p[:, 0])
+        s = np.where(side, ang * r, p[:, 0])
+        t = np.where(side, p[:, 2], p[:, 1])
+        rad = np.maximum(np.hypot(p[:, 0], p[:, 1]), 1e-12)
+        n[:, 0] = np.where(side, p[:, 0] / rad, 0.0)
+        n[:, 1] = np.where(side, p[:, 1] / rad, 0.0)
+        n[:, 2] = np.where(part == PART_CYL_TOP, 1.0, np.where(part == PART_CYL_BOTTOM, -1.0, 0.0))
+        return s, t, n
+    if kind == "sphere":
+        r = size[0] / 2
+        rad = np.maximum(np.linalg.norm(p, axis=1), 1e-12)
+        s = np.arctan2(p[:, 1], p[:, 0]) * r
+        t = np.arcsin(np.clip(p[:, 2] / rad, -1, 1)) * r
+        return s, t, p / rad[:, None]
+    raise ValueError(f"unknown primitive kind {kind!r}")
+
+
+def _face_slot(kind: str, part: np.ndarray) -> np.ndarray:
+    """Index into a primitive's ``faces`` list for each part."""
+    if kind in ("box", "room"):
+        return part.astype(np.int64)
+    if kind == "cylinder":
+        return np.where(part == PART_CYL_SIDE, 0, np.where(part == PART_CYL_BOTTOM, 1, 2))
+    return np.zeros(len(part), np.int64)
+
+
+class Scene:
+    """Geometry, textures and (optionally) the camera trajectory of one synthetic scene.
+
+    Attributes: ``spec`` (the scene dict), ``room`` [W, D, H], ``bound`` [[x0,x1],[y0,y1],[z0,z1]],
+    ``camera`` (PinholeCamera | None), ``timestamps`` (N,) | None, ``trajectory`` | None.
+    """
+
+    def __init__(
+        self,
+        spec: dict,
+        trajectory=None,
+        camera: PinholeCamera | None = None,
+        timestamps: np.ndarray | None = None,
+        bound_margin: float = 0.1,
+    ):
+        self.spec = spec
+        self.room = [float(x) for x in spec["room"]]
+        W, D, H = self.room
+        m = bound_margin
+        self.bound = [[-W / 2 - m, W / 2 + m], [-D / 2 - m, D / 2 + m], [-m, H + m]]
+        self.trajectory = trajectory
+        self.camera = camera
+        self.timestamps = None if timestamps is None else np.asarray(timestamps, dtype=np.float64)
+        self._build()
+        self._dir_cache: dict = {}
+        self._mesh = None
+
+    # ------------------------------------------------------------------ construction
+    def _build(self) -> None:
+        verts, tris, tri_slot, tri_part = [], [], [], []
+        self._slots: list[tuple[int, dict]] = []  # (primitive index, texture)
+        self._prims = self.spec["primitives"]
+        self._rot = []
+        self._ctr = []
+        base = 0
+        for i, prim in enumerate(self._prims):
+            v, f, part = primitive_mesh(prim, MESH_EDGE)
+            faces = prim.get("faces") or [prim["tex"]]
+            first = len(self._slots)
+            for tex in faces:
+                self._slots.append((i, tex))
+            local = _face_slot(prim["kind"], part) if len(faces) > 1 else np.zeros(len(part), np.int64)
+            verts.append(v)
+            tris.append(f + base)
+            tri_slot.append(first + local)
+            tri_part.append(part)
+            base += len(v)
+            self._rot.append(yaw_matrix(prim.get("yaw", 0.0)))
+            self._ctr.append(np.asarray(prim["center"], dtype=np.float64))
+        self.vertices = np.concatenate(verts)
+        self.triangles = np.concatenate(tris).astype(np.int64)
+        self.tri_slot = np.concatenate(tri_slot).astype(np.int64)
+        self.tri_part = np.concatenate(tri_part).astype(np.int8)
+        tm = o3d.t.geometry.TriangleMesh()
+        tm.vertex.positions = o3c.Tensor(self.vertices.astype(np.float32))
+        tm.triangle.indices = o3c.Tensor(self.triangles.astype(np.int32))
+        self._rc = o3d.t.geometry.RaycastingScene()
+        self._rc.add_triangles(tm)
+
+    @classmethod
+    def from_dict(cls, d: dict, camera: PinholeCamera | None = None) -> Scene:
+        from .trajectory import Trajectory
+
+        traj = Trajectory.from_dict(d["trajectory"]) if d.get("trajectory") else None
+        return cls(d["scene"], traj, camera, d.get("timestamps"))
+
+    # ------------------------------------------------------------------ queries
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distance (N,) from world points (N, 3) to the nearest surface."""
+        q = o3c.Tensor(np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3))
+        return self._rc.compute_distance(q).numpy().astype(np.float64)
+
+    def inside_objects(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(N,) bool: inside (or within ``margin`` of) the bounding box of any non-room primitive."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(p), dtype=bool)
+        for prim, R, c in zip(self._prims, self._rot, self._ctr):
+            if prim["kind"] == "room":
+                continue
+            loc = (p - c) @ R
+            out |= np.all(np.abs(loc) < np.asarray(prim["size"]) / 2 + margin, axis=1)
+        return out
+
+    def outside_room(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        W, D, H = self.room
+        return (
+            (np.abs(p[:, 0]) > W / 2 - margin)
+            | (np.abs(p[:, 1]) > D / 2 - margin)
+            | (p[:, 2] < margin)
+            | (p[:, 2] > H - margin)
+        )
+
+    def surface_colour(self, points: np.ndarray, tri_ids: np.ndarray) -> np.ndarray:
+        """Shaded colour (N, 3) float64 of world points (N, 3) lying on triangles ``tri_ids`` (N,)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        tri_ids = np.asarray(tri_ids, dtype=np.int64)
+        out = np.zeros((len(points), 3))
+        slot = self.tri_slot[tri_ids]
+        present = np.nonzero(np.bincount(slot, minlength=len(self._slots)))[0]
+        for k in present:
+            idx = np.nonzero(slot == k)[0]
+            pi, tex = self._slots[k]
+            prim = self._prims[pi]
+            R, c = self._rot[pi], self._ctr[pi]
+            loc = (points[idx] - c) @ R
+            s, t, n_loc = _face_coords(prim["kind"], prim["size"], loc, self.tri_part[tri_ids[idx]])
+            out[idx] = albedo(tex, s, t) * shading(n_loc @ R.T)[:, None]
+        return np.clip(out, 0.0, 1.0)
+
+    def pose_at(self, t):
+        """Camera-to-world (4, 4) at time t (s), or (N, 4, 4) for an array of times."""
+        if self.trajectory is None:
+            raise ValueError("this scene has no trajectory")
+        return self.trajectory.pose_at(t)
+
+    # ------------------------------------------------------------------ rendering
+    def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool]:
+        key = (cam, k)
+        hit = self._dir_cache.get(key)
+        if hit is not None:
+            return hit
+        off = (np.arange(k) + 0.5) / k - 0.5
+        v, u = np.meshgrid(
+            np.arange(cam.height, dtype=np.float64), np.arange(cam.width, dtype=np.float64), indexing="ij"
+        )
+        us, vs = [], []
+        for dv in off:
+            for du in off:
+                us.append(u + du)
+                vs.append(v + dv)
+        extra_centre = k % 2 == 0
+        if extra_centre:
+            us.append(u)
+            vs.append(v)
+        uu = np.stack(us).reshape(-1)
+        vv = np.stack(vs).reshape(-1)
+        d = np.stack([(uu - cam.cx) / cam.fx, (vv - cam.cy) / cam.fy, np.ones_like(uu)], 1)
+        out = (np.ascontiguousarray(d, dtype=np.float32), extra_centre)
+        if len(self._dir_cache) > 8:
+            self._dir_cache.clear()
+        self._dir_cache[key] = out
+        return out
+
+    def cast(self, c2w: np.ndarray, dirs_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cast rays with camera-frame directions (N, 3) from pose c2w (4, 4).
+        Returns t (N,) float32 (inf on a miss), triangle ids (N,) int64 (-1 on a miss), world dirs."""
+        c2w = np.asarray(c2w, dtype=np.float64)
+        R = c2w[:3, :3].astype(np.float32)
+        d_w = dirs_cam @ R.T
+        rays = np.empty((len(d_w), 6), dtype=np.float32)
+        rays[:, :3] = c2w[:3, 3].astype(np.float32)
+        rays[:, 3:] = d_w
+        ans = self._rc.cast_rays(o3c.Tensor.from_numpy(rays))
+        t = ans["t_hit"].numpy()
+        ids = ans["primitive_ids"].numpy().astype(np.int64)
+        ids[~np.isfinite(t)] = -1
+        return t, ids, d_w
+
+    def render(
+        self, c2w: np.ndarray, camera: PinholeCamera | None = None, supersample: int = 2
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Render at camera-to-world ``c2w`` (4, 4) (OpenCV). Returns rgb (H, W, 3) float32 in [0, 1]
+        (mean of ``supersample``^2 rays per pixel) and depth (H, W) float32 metres (z-depth of the
+        pixel-centre ray; 0 where nothing is hit)."""
+        cam = camera or self.camera
+        if cam is None:
+            raise ValueError("render() needs a camera (this scene has none)")
+        k = max(1, int(supersample))
+        dirs, extra = self._dirs(cam, k)
+        c2w = np.asarray(c2w, dtype=np.float64)
+        t, ids, d_w = self.cast(c2w, dirs)
+        hw = cam.height * cam.width
+        n_sub = k * k * hw
+        if extra:
+            tc = t[n_sub:]
+        else:
+            mid = (k * k) // 2
+            tc = t[mid * hw : (mid + 1) * hw]
+        depth = np.where(np.isfinite(tc), tc, 0.0).astype(np.float32).reshape(cam.height, cam.width)
+        ts, ids_s = t[:n_sub], ids[:n_sub]
+        ok = ids_s >= 0
+        col = np.zeros((n_sub, 3), dtype=np.float64)
+        if ok.any():
+            pts = c2w[:3, 3] + ts[ok, None].astype(np.float64) * d_w[:n_sub][ok].astype(np.float64)
+            col[ok] = self.surface_colour(pts, ids_s[ok])
+        rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
+        return rgb, depth
+
+    # ------------------------------------------------------------------ ground-truth mesh
+    @property
+    def mesh(self) -> o3d.geometry.TriangleMesh:
+        """The ground-truth mesh (legacy Open3D) with vertex colours (shaded albedo)."""
+        if self._mesh is None:
+            nv = len(self.vertices)
+            owner = np.full(nv, -1, dtype=np.int64)
+            flat_v = self.triangles.reshape(-1)
+            flat_t = np.repeat(np.arange(len(self.triangles)), 3)
+            owner[flat_v[::-1]] = flat_t[::-1]  # first triangle referencing each vertex
+            owner[owner < 0] = 0
+            colours = self.surface_colour(self.vertices, owner)
+            m = o3d.geometry.TriangleMesh(
+                o3d.utility.Vector3dVector(self.vertices),
+                o3d.utility.Vector3iVector(self.triangles.astype(np.int32)),
+            )
+            m.vertex_colors = o3d.utility.Vector3dVector(colours)
+            m.compute_vertex_normals()
+            self._mesh = m
+        return self._mesh
+
+    def write_mesh(self, path: str | Path) -> None:
+        if not o3d.io.write_triangle_mesh(
+            str(path), self.mesh, write_ascii=False, compressed=False, print_progress=False
+        ):
+            raise OSError(f"{path}: cannot write mesh")
+
+    def part_meshes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per-primitive (vertices, triangles) in world coordinates (each one watertight)."""
+        return [primitive_mesh(p, MESH_EDGE)[:2] for p in self._prims]
