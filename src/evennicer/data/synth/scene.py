@@ -27,18 +27,28 @@ from ...geometry import PinholeCamera
 from .shapes import PART_CYL_BOTTOM, PART_CYL_SIDE, PART_CYL_TOP, primitive_mesh, yaw_matrix
 from .textures import albedo
 
-MESH_EDGE = 0.08  # metres, grid edge of planar faces
-_LIGHTS = np.array([[0.35, 0.55, 0.76], [-0.62, -0.25, 0.35]])
+MESH_EDGE = 0.08  # metres, grid edge of planar faces in the ground-truth mesh
+RAYCAST_EDGE = 1e3  # planar faces are not subdivided in the ray-casting mesh
+_LIGHTS = np.array([[0.35, 0.55, 0.76], [-0.62, -0.25, 0.35], [0.2, -0.3, -0.93]])
 _LIGHTS /= np.linalg.norm(_LIGHTS, axis=1, keepdims=True)
-_LIGHT_W = np.array([0.42, 0.16])
-_AMBIENT = 0.48
+_LIGHT_W = np.array([0.36, 0.16, 0.22])  # key light from above, fill, bounce from the floor
+_AMBIENT = 0.52
 _S_AX = np.array([1, 0, 0])
 _T_AX = np.array([2, 2, 1])
 
 
+def rotate(p: np.ndarray, R: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """p (M, 3) @ R.T without BLAS (a (M,3)x(3,3) BLAS call oversubscribes threads on busy machines)."""
+    R = R.astype(p.dtype, copy=False)
+    out = np.multiply(p[:, 0:1], R[:, 0], out=out)
+    out += p[:, 1:2] * R[:, 1]
+    out += p[:, 2:3] * R[:, 2]
+    return out
+
+
 def shading(normals: np.ndarray) -> np.ndarray:
     """View-independent Lambertian shading (M,) of world normals (M, 3): ambient + two lights."""
-    return _AMBIENT + (np.clip(normals @ _LIGHTS.T, 0.0, None) * _LIGHT_W).sum(1)
+    return _AMBIENT + (np.clip(rotate(normals, _LIGHTS), 0.0, None) * _LIGHT_W).sum(1)
 
 
 def _face_coords(
@@ -113,34 +123,47 @@ class Scene:
         self._mesh = None
 
     # ------------------------------------------------------------------ construction
-    def _build(self) -> None:
+    def _meshes(self, edge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All primitives as one mesh: vertices (V, 3), triangles (T, 3), slot (T,), part (T,)."""
         verts, tris, tri_slot, tri_part = [], [], [], []
-        self._slots: list[tuple[int, dict]] = []  # (primitive index, texture)
-        self._prims = self.spec["primitives"]
-        self._rot = []
-        self._ctr = []
         base = 0
         for i, prim in enumerate(self._prims):
-            v, f, part = primitive_mesh(prim, MESH_EDGE)
-            faces = prim.get("faces") or [prim["tex"]]
-            first = len(self._slots)
-            for tex in faces:
-                self._slots.append((i, tex))
-            local = _face_slot(prim["kind"], part) if len(faces) > 1 else np.zeros(len(part), np.int64)
+            v, f, part = primitive_mesh(prim, edge)
+            nf = len(prim.get("faces") or [prim["tex"]])
+            local = _face_slot(prim["kind"], part) if nf > 1 else np.zeros(len(part), np.int64)
             verts.append(v)
             tris.append(f + base)
-            tri_slot.append(first + local)
+            tri_slot.append(self._first_slot[i] + local)
             tri_part.append(part)
             base += len(v)
-            self._rot.append(yaw_matrix(prim.get("yaw", 0.0)))
-            self._ctr.append(np.asarray(prim["center"], dtype=np.float64))
-        self.vertices = np.concatenate(verts)
-        self.triangles = np.concatenate(tris).astype(np.int64)
-        self.tri_slot = np.concatenate(tri_slot).astype(np.int64)
-        self.tri_part = np.concatenate(tri_part).astype(np.int8)
+        return (
+            np.concatenate(verts),
+            np.concatenate(tris).astype(np.int64),
+            np.concatenate(tri_slot).astype(np.int64),
+            np.concatenate(tri_part).astype(np.int8),
+        )
+
+    def _build(self) -> None:
+        self._slots: list[tuple[int, dict]] = []  # (primitive index, texture)
+        self._first_slot: list[int] = []
+        self._prims = self.spec["primitives"]
+        self._rot = [yaw_matrix(p.get("yaw", 0.0)) for p in self._prims]
+        self._ctr = [np.asarray(p["center"], dtype=np.float64) for p in self._prims]
+        axes = np.repeat(np.eye(3), 2, axis=0) * np.tile([-1.0, 1.0], 3)[:, None]  # part -> normal
+        self._face_shade = [
+            shading((-axes if p["kind"] == "room" else axes) @ R.T) for p, R in zip(self._prims, self._rot)
+        ]
+        for i, prim in enumerate(self._prims):
+            self._first_slot.append(len(self._slots))
+            for tex in prim.get("faces") or [prim["tex"]]:
+                self._slots.append((i, tex))
+        # ray casting uses the coarse mesh (planar facets not subdivided): the same surface as the
+        # fine ground-truth mesh, with far fewer triangles
+        v, f, self.tri_slot, self.tri_part = self._meshes(RAYCAST_EDGE)
+        self.vertices, self.triangles = v, f
         tm = o3d.t.geometry.TriangleMesh()
-        tm.vertex.positions = o3c.Tensor(self.vertices.astype(np.float32))
-        tm.triangle.indices = o3c.Tensor(self.triangles.astype(np.int32))
+        tm.vertex.positions = o3c.Tensor(v.astype(np.float32))
+        tm.triangle.indices = o3c.Tensor(f.astype(np.int32))
         self._rc = o3d.t.geometry.RaycastingScene()
         self._rc.add_triangles(tm)
 
@@ -179,21 +202,40 @@ class Scene:
         )
 
     def surface_colour(self, points: np.ndarray, tri_ids: np.ndarray) -> np.ndarray:
-        """Shaded colour (N, 3) float64 of world points (N, 3) lying on triangles ``tri_ids`` (N,)."""
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        """Shaded colour (N, 3) float64 of world points (N, 3) lying on ray-casting triangles
+        ``tri_ids`` (N,) (as returned by :meth:`cast`)."""
         tri_ids = np.asarray(tri_ids, dtype=np.int64)
-        out = np.zeros((len(points), 3))
-        slot = self.tri_slot[tri_ids]
-        present = np.nonzero(np.bincount(slot, minlength=len(self._slots)))[0]
-        for k in present:
-            idx = np.nonzero(slot == k)[0]
+        return self._colour(points, self.tri_slot[tri_ids], self.tri_part[tri_ids])
+
+    def _colour(self, points: np.ndarray, slot: np.ndarray, part: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        out = np.empty((n, 3))
+        if n == 0:
+            return out
+        order = np.argsort(slot.astype(np.int32), kind="stable")  # radix sort: groups by slot
+        counts = np.bincount(slot, minlength=len(self._slots))
+        ends = np.cumsum(counts)
+        ps = points[order]
+        parts = part[order]
+        cs = np.empty((n, 3))
+        for k in np.nonzero(counts)[0]:
+            sl = slice(ends[k] - counts[k], ends[k])
             pi, tex = self._slots[k]
             prim = self._prims[pi]
             R, c = self._rot[pi], self._ctr[pi]
-            loc = (points[idx] - c) @ R
-            s, t, n_loc = _face_coords(prim["kind"], prim["size"], loc, self.tri_part[tri_ids[idx]])
-            out[idx] = albedo(tex, s, t) * shading(n_loc @ R.T)[:, None]
-        return np.clip(out, 0.0, 1.0)
+            loc = ps[sl] - c
+            if prim.get("yaw", 0.0) != 0.0:
+                loc = rotate(loc, R.T)
+            pt = parts[sl]
+            s, t, n_loc = _face_coords(prim["kind"], prim["size"], loc, pt)
+            if prim["kind"] in ("box", "room"):  # flat faces: one shading value per face
+                sh = self._face_shade[pi][pt]
+            else:
+                sh = shading(rotate(n_loc, R))
+            cs[sl] = albedo(tex, s, t) * sh[:, None]
+        out[order] = cs
+        return np.clip(out, 0.0, 1.0, out=out)
 
     def pose_at(self, t):
         """Camera-to-world (4, 4) at time t (s), or (N, 4, 4) for an array of times."""
@@ -202,7 +244,7 @@ class Scene:
         return self.trajectory.pose_at(t)
 
     # ------------------------------------------------------------------ rendering
-    def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool]:
+    def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool, np.ndarray]:
         key = (cam, k)
         hit = self._dir_cache.get(key)
         if hit is not None:
@@ -223,40 +265,45 @@ class Scene:
         uu = np.stack(us).reshape(-1)
         vv = np.stack(vs).reshape(-1)
         d = np.stack([(uu - cam.cx) / cam.fx, (vv - cam.cy) / cam.fy, np.ones_like(uu)], 1)
-        out = (np.ascontiguousarray(d, dtype=np.float32), extra_centre)
+        d = np.ascontiguousarray(d, dtype=np.float32)
+        out = (d, extra_centre, np.empty((len(d), 6), dtype=np.float32))
         if len(self._dir_cache) > 8:
             self._dir_cache.clear()
         self._dir_cache[key] = out
         return out
 
-    def cast(self, c2w: np.ndarray, dirs_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cast rays with camera-frame directions (N, 3) from pose c2w (4, 4).
-        Returns t (N,) float32 (inf on a miss), triangle ids (N,) int64 (-1 on a miss), world dirs."""
+    def cast(
+        self, c2w: np.ndarray, dirs_cam: np.ndarray, buf: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cast rays with camera-frame directions (N, 3) float32 from pose c2w (4, 4).
+        Returns t (N,) float32 (inf on a miss), triangle ids (N,) int64 (-1 on a miss) and the
+        world directions (N, 3). ``buf`` (N, 6) float32 is reused for the rays if given."""
         c2w = np.asarray(c2w, dtype=np.float64)
-        R = c2w[:3, :3].astype(np.float32)
-        d_w = dirs_cam @ R.T
-        rays = np.empty((len(d_w), 6), dtype=np.float32)
-        rays[:, :3] = c2w[:3, 3].astype(np.float32)
-        rays[:, 3:] = d_w
-        ans = self._rc.cast_rays(o3c.Tensor.from_numpy(rays))
+        if buf is None:
+            buf = np.empty((len(dirs_cam), 6), dtype=np.float32)
+        rotate(dirs_cam, c2w[:3, :3].astype(np.float32), out=buf[:, 3:])
+        buf[:, :3] = c2w[:3, 3].astype(np.float32)
+        ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf))
         t = ans["t_hit"].numpy()
         ids = ans["primitive_ids"].numpy().astype(np.int64)
-        ids[~np.isfinite(t)] = -1
-        return t, ids, d_w
+        miss = ~np.isfinite(t)
+        if miss.any():
+            ids[miss] = -1
+        return t, ids, buf[:, 3:]
 
     def render(
         self, c2w: np.ndarray, camera: PinholeCamera | None = None, supersample: int = 2
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render at camera-to-world ``c2w`` (4, 4) (OpenCV). Returns rgb (H, W, 3) float32 in [0, 1]
-        (mean of ``supersample``^2 rays per pixel) and depth (H, W) float32 metres (z-depth of the
-        pixel-centre ray; 0 where nothing is hit)."""
+        (mean of ``supersample``^2 rays per pixel on a regular sub-pixel grid) and depth (H, W)
+        float32 metres (z-depth of the ray through the pixel centre; 0 where nothing is hit)."""
         cam = camera or self.camera
         if cam is None:
             raise ValueError("render() needs a camera (this scene has none)")
         k = max(1, int(supersample))
-        dirs, extra = self._dirs(cam, k)
+        dirs, extra, buf = self._dirs(cam, k)
         c2w = np.asarray(c2w, dtype=np.float64)
-        t, ids, d_w = self.cast(c2w, dirs)
+        t, ids, d_w = self.cast(c2w, dirs, buf)
         hw = cam.height * cam.width
         n_sub = k * k * hw
         if extra:
@@ -266,29 +313,33 @@ class Scene:
             tc = t[mid * hw : (mid + 1) * hw]
         depth = np.where(np.isfinite(tc), tc, 0.0).astype(np.float32).reshape(cam.height, cam.width)
         ts, ids_s = t[:n_sub], ids[:n_sub]
-        ok = ids_s >= 0
-        col = np.zeros((n_sub, 3), dtype=np.float64)
-        if ok.any():
-            pts = c2w[:3, 3] + ts[ok, None].astype(np.float64) * d_w[:n_sub][ok].astype(np.float64)
-            col[ok] = self.surface_colour(pts, ids_s[ok])
+        o = c2w[:3, 3]
+        if ids_s.min() >= 0:  # the usual case in a closed room
+            col = self.surface_colour(o + ts[:, None].astype(np.float64) * d_w[:n_sub], ids_s)
+        else:
+            ok = ids_s >= 0
+            col = np.zeros((n_sub, 3), dtype=np.float64)
+            if ok.any():
+                col[ok] = self.surface_colour(
+                    o + ts[ok, None].astype(np.float64) * d_w[:n_sub][ok], ids_s[ok]
+                )
         rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
         return rgb, depth
 
     # ------------------------------------------------------------------ ground-truth mesh
     @property
     def mesh(self) -> o3d.geometry.TriangleMesh:
-        """The ground-truth mesh (legacy Open3D) with vertex colours (shaded albedo)."""
+        """The ground-truth mesh (legacy Open3D): planar faces as ~8 cm grids, vertex colours =
+        shaded albedo. The same surface as the one rendered."""
         if self._mesh is None:
-            nv = len(self.vertices)
-            owner = np.full(nv, -1, dtype=np.int64)
-            flat_v = self.triangles.reshape(-1)
-            flat_t = np.repeat(np.arange(len(self.triangles)), 3)
-            owner[flat_v[::-1]] = flat_t[::-1]  # first triangle referencing each vertex
-            owner[owner < 0] = 0
-            colours = self.surface_colour(self.vertices, owner)
+            v, f, slot, part = self._meshes(MESH_EDGE)
+            owner = np.zeros(len(v), dtype=np.int64)
+            flat_v = f.reshape(-1)
+            flat_t = np.repeat(np.arange(len(f)), 3)
+            owner[flat_v[::-1]] = flat_t[::-1]  # a triangle referencing each vertex
+            colours = self._colour(v, slot[owner], part[owner])
             m = o3d.geometry.TriangleMesh(
-                o3d.utility.Vector3dVector(self.vertices),
-                o3d.utility.Vector3iVector(self.triangles.astype(np.int32)),
+                o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32))
             )
             m.vertex_colors = o3d.utility.Vector3dVector(colours)
             m.compute_vertex_normals()

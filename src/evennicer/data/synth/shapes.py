@@ -8,7 +8,9 @@ Every builder returns ``(vertices (V, 3) float64, triangles (T, 3) int64, part (
 * 9: sphere
 
 Planar faces are regular grids (edge about ``edge`` metres) so the ground-truth mesh can carry
-vertex colours; curved surfaces are tessellated finely. Shared edges use identical vertex
+vertex colours; curved surfaces are tessellated at a fixed angular step (``SEG_EDGE``) whatever
+``edge`` is, so a coarse mesh (large ``edge``, for ray casting) and the fine ground-truth mesh are
+the same surface: ``edge`` only subdivides planar facets. Shared edges use identical vertex
 coordinates and are merged, so each primitive is a closed 2-manifold.
 """
 
@@ -17,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 PART_CYL_SIDE, PART_CYL_BOTTOM, PART_CYL_TOP, PART_SPHERE = 6, 7, 8, 9
+SEG_EDGE = 0.04  # metres: angular tessellation of curved surfaces, independent of ``edge``
 
 
 def _grid(n_a: int, n_b: int) -> np.ndarray:
@@ -83,7 +86,7 @@ def cylinder_mesh(
     radius: float, height: float, edge: float = 0.08
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed cylinder, axis z, centred at the origin."""
-    ns = _n_seg(radius, edge / 2)
+    ns = _n_seg(radius, SEG_EDGE)
     nh = max(1, int(np.ceil(height / edge)))
     nr = max(1, int(np.ceil(radius / edge)))
     ang = np.arange(ns + 1) * (2 * np.pi / ns)
@@ -111,7 +114,7 @@ def cylinder_mesh(
 
 def sphere_mesh(radius: float, edge: float = 0.08) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """UV sphere centred at the origin (poles merged)."""
-    ns = _n_seg(radius, edge / 2)
+    ns = _n_seg(radius, SEG_EDGE)
     nl = max(8, ns // 2)
     lon = np.arange(ns + 1) * (2 * np.pi / ns)
     lon[-1] = 0.0

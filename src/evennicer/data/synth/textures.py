@@ -19,25 +19,37 @@ _TABLE_N = 256
 _TABLE = np.random.default_rng(20231212).random((_TABLE_N, _TABLE_N)).astype(np.float64)
 
 
+_FLAT = _TABLE.ravel()
+_OFFSETS: dict[int, tuple[float, float]] = {}
+
+
 def _offset(seed: int) -> tuple[float, float]:
-    r = np.random.default_rng(int(seed) & 0x7FFFFFFF).random(2)
-    return float(r[0] * 97.0), float(r[1] * 89.0)
+    """Coordinate offset of a texture seed (cached: called for every texture evaluation)."""
+    seed = int(seed)
+    hit = _OFFSETS.get(seed)
+    if hit is None:
+        r = np.random.default_rng(seed & 0x7FFFFFFF).random(2)
+        hit = _OFFSETS[seed] = (float(r[0] * 97.0), float(r[1] * 89.0))
+    return hit
 
 
 def value_noise(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Smooth value noise in [0, 1] with unit cell size. x, y (M,) float64 -> (M,)."""
     xf, yf = np.floor(x), np.floor(y)
     fx, fy = x - xf, y - yf
-    xi = xf.astype(np.int64) & (_TABLE_N - 1)
-    yi = yf.astype(np.int64) & (_TABLE_N - 1)
-    x1 = (xi + 1) & (_TABLE_N - 1)
-    y1 = (yi + 1) & (_TABLE_N - 1)
+    m = _TABLE_N - 1
+    xi = xf.astype(np.int64)
+    yi = yf.astype(np.int64)
+    r0 = (xi & m) * _TABLE_N
+    r1 = ((xi + 1) & m) * _TABLE_N
+    c0 = yi & m
+    c1 = (yi + 1) & m
     wx = fx * fx * (3 - 2 * fx)
     wy = fy * fy * (3 - 2 * fy)
-    a = _TABLE[xi, yi]
-    b = _TABLE[x1, yi]
-    c = _TABLE[xi, y1]
-    d = _TABLE[x1, y1]
+    a = _FLAT.take(r0 + c0)
+    b = _FLAT.take(r1 + c0)
+    c = _FLAT.take(r0 + c1)
+    d = _FLAT.take(r1 + c1)
     top = a + (b - a) * wx
     bot = c + (d - c) * wx
     return top + (bot - top) * wy
