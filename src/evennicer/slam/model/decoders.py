@@ -1,0 +1,219 @@
+"""NICE-SLAM decoders (reference §4): middle / fine occupancy MLPs, colour MLP, optional coarse.
+
+Module and parameter names follow NICE-SLAM's ``MLP`` (``embedder._B``, ``pts_linears.i``,
+``fc_c.i``, ``output_linear``) so its published ``middle_fine.pt`` / ``coarse.pt`` load directly
+(:func:`load_nice_checkpoint`).
+
+Implementation note: the five feature projections ``fc_c[i](c)`` are evaluated as one matmul
+against the concatenated weights (mathematically identical; fewer small kernels).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ...config.schema import DecodersConfig
+from ...errors import DataError
+
+SKIPS = (2,)
+
+
+def dense(in_dim: int, out_dim: int, activation: str = "relu",
+          generator: torch.Generator | None = None) -> nn.Linear:
+    """NICE-SLAM's DenseLayer: Linear with Xavier-uniform weights (gain of the activation), zero bias."""
+    lin = nn.utils.skip_init(nn.Linear, in_dim, out_dim)
+    nn.init.xavier_uniform_(lin.weight, gain=nn.init.calculate_gain(activation), generator=generator)
+    nn.init.zeros_(lin.bias)
+    return lin
+
+
+def linear(in_dim: int, out_dim: int, generator: torch.Generator | None = None) -> nn.Linear:
+    """``nn.Linear`` with PyTorch's default init (U(+-1/sqrt(fan_in)) for weight and bias),
+    drawn from ``generator`` instead of the global RNG."""
+    lin = nn.utils.skip_init(nn.Linear, in_dim, out_dim)
+    k = 1.0 / in_dim ** 0.5
+    nn.init.uniform_(lin.weight, -k, k, generator=generator)
+    nn.init.uniform_(lin.bias, -k, k, generator=generator)
+    return lin
+
+
+class FourierEmbedding(nn.Module):
+    """gamma(p) = sin(p @ B), B (3, dim) ~ N(0, 1) * scale, learnable. p in world metres."""
+
+    def __init__(self, dim: int = 93, scale: float = 25.0, generator: torch.Generator | None = None):
+        super().__init__()
+        self._B = nn.Parameter(torch.randn((3, dim), generator=generator) * scale)
+
+    @property
+    def out_dim(self) -> int:
+        return self._B.shape[1]
+
+    def forward(self, p: torch.Tensor) -> torch.Tensor:
+        return torch.sin(p @ self._B)
+
+
+class IdentityEmbedding(nn.Module):
+    """'same': the raw coordinates (3 dims)."""
+
+    out_dim = 3
+
+    def forward(self, p: torch.Tensor) -> torch.Tensor:
+        return p
+
+
+class MLP(nn.Module):
+    """NICE-SLAM ``MLP``: h = gamma(p); for i: h = relu(L_i(h)) + fc_c[i](c); skip concat at 2.
+
+    forward(p (N, 3) world, c (N, c_dim)) -> (N, out_dim), no output activation.
+    """
+
+    def __init__(self, c_dim: int, out_dim: int, cfg: DecodersConfig,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        hidden, n_blocks = cfg.hidden, cfg.n_blocks
+        if cfg.pos_embedding == "fourier":
+            self.embedder: nn.Module = FourierEmbedding(cfg.fourier_dim, cfg.fourier_scale, generator)
+        else:
+            self.embedder = IdentityEmbedding()
+        emb = self.embedder.out_dim
+        self.c_dim = c_dim
+        self.n_blocks = n_blocks
+        self.fc_c = nn.ModuleList([linear(c_dim, hidden, generator) for _ in range(n_blocks)])
+        self.pts_linears = nn.ModuleList(
+            [dense(emb, hidden, generator=generator)]
+            + [dense(hidden + emb if i in SKIPS else hidden, hidden, generator=generator)
+               for i in range(n_blocks - 1)])
+        self.output_linear = dense(hidden, out_dim, "linear", generator)
+
+    def feature_terms(self, c: torch.Tensor) -> list[torch.Tensor]:
+        """[fc_c[i](c) for i] as one matmul; each (N, hidden)."""
+        w = torch.cat([m.weight for m in self.fc_c], 0)
+        b = torch.cat([m.bias for m in self.fc_c], 0)
+        return list(F.linear(c, w, b).split(self.fc_c[0].out_features, -1))
+
+    def forward(self, p: torch.Tensor, c: torch.Tensor, emb: torch.Tensor | None = None) -> torch.Tensor:
+        e = self.embedder(p) if emb is None else emb
+        cc = self.feature_terms(c)
+        h = e
+        for i, layer in enumerate(self.pts_linears):
+            h = F.relu(layer(h)) + cc[i]
+            if i in SKIPS:
+                h = torch.cat([e, h], -1)
+        return self.output_linear(h)
+
+
+class MLPNoXYZ(nn.Module):
+    """NICE-SLAM ``MLP_no_xyz`` (coarse): feature only, skip concat [c, h] at 2. (N, c_dim) -> (N, 1)."""
+
+    def __init__(self, c_dim: int, cfg: DecodersConfig, generator: torch.Generator | None = None):
+        super().__init__()
+        hidden, n_blocks = cfg.hidden, cfg.n_blocks
+        self.pts_linears = nn.ModuleList(
+            [dense(c_dim, hidden, generator=generator)]
+            + [dense(hidden + c_dim if i in SKIPS else hidden, hidden, generator=generator)
+               for i in range(n_blocks - 1)])
+        self.output_linear = dense(hidden, 1, "linear", generator)
+
+    def forward(self, c: torch.Tensor) -> torch.Tensor:
+        h = c
+        for i, layer in enumerate(self.pts_linears):
+            h = F.relu(layer(h))
+            if i in SKIPS:
+                h = torch.cat([c, h], -1)
+        return self.output_linear(h)
+
+
+class NiceDecoders(nn.Module):
+    """middle (c_dim -> 1), fine (2 c_dim = [fine, middle] -> 1, a residual), color (c_dim -> 4,
+    the first 3 used), and coarse when ``coarse=True``."""
+
+    def __init__(self, cfg: DecodersConfig, c_dim: int = 32, coarse: bool = False,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        self.cfg = cfg
+        self.middle = MLP(c_dim, 1, cfg, generator)
+        self.fine = MLP(2 * c_dim, 1, cfg, generator)
+        self.color = MLP(c_dim, 4, cfg, generator)
+        self.coarse = MLPNoXYZ(c_dim, cfg, generator) if coarse else None
+
+    def geometry_parameters(self) -> list[nn.Parameter]:
+        return list(self.middle.parameters()) + list(self.fine.parameters())
+
+    def load_geometry(self, state: dict[str, dict[str, torch.Tensor]]) -> None:
+        """Load {'middle': sd, 'fine': sd[, 'coarse': sd]} (e.g. our pretrained file)."""
+        self.middle.load_state_dict(state["middle"])
+        self.fine.load_state_dict(state["fine"])
+        if self.coarse is not None and "coarse" in state:
+            self.coarse.load_state_dict(state["coarse"])
+
+
+def split_nice_state(model_sd: dict[str, torch.Tensor], kind: str) -> dict[str, dict[str, torch.Tensor]]:
+    """NICE-SLAM checkpoint ``ckpt['model']`` -> per-decoder state dicts (reference §4.6).
+
+    kind 'middle_fine': ``decoder.coarse.*`` -> middle, ``decoder.fine.*`` -> fine.
+    kind 'coarse': ``decoder.*`` -> coarse. Keys containing ``encoder`` are skipped.
+    """
+    out: dict[str, dict[str, torch.Tensor]] = {}
+    for k, v in model_sd.items():
+        if "encoder" in k:
+            continue
+        if kind == "middle_fine":
+            if k.startswith("decoder.coarse."):
+                out.setdefault("middle", {})[k[len("decoder.coarse."):]] = v
+            elif k.startswith("decoder.fine."):
+                out.setdefault("fine", {})[k[len("decoder.fine."):]] = v
+        elif kind == "coarse" and k.startswith("decoder."):
+            out.setdefault("coarse", {})[k[len("decoder."):]] = v
+    return out
+
+
+def load_nice_checkpoint(decoders: NiceDecoders, middle_fine: str | Path,
+                         coarse: str | Path | None = None) -> None:
+    """Load NICE-SLAM's published ``middle_fine.pt`` (and ``coarse.pt``) into ``decoders``.
+
+    Raises DataError naming the file when it is unreadable or lacks the expected keys/shapes.
+    """
+    paths = [("middle_fine", Path(middle_fine))] + ([("coarse", Path(coarse))] if coarse else [])
+    for kind, path in paths:
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise DataError(f"{path}: decoder weights not found") from None
+        except Exception as e:  # noqa: BLE001 - any unpickling problem is a bad file
+            raise DataError(f"{path}: not a readable torch checkpoint ({type(e).__name__})") from None
+        sd = ckpt.get("model", ckpt) if isinstance(ckpt, dict) else None
+        if not isinstance(sd, dict):
+            raise DataError(f"{path}: expected a dict with a 'model' state dict")
+        parts = split_nice_state(sd, kind)
+        names = ("middle", "fine") if kind == "middle_fine" else ("coarse",)
+        for name in names:
+            module = getattr(decoders, name)
+            if module is None:
+                continue
+            if name not in parts:
+                prefix = {"middle": "decoder.coarse.", "fine": "decoder.fine.", "coarse": "decoder."}[name]
+                raise DataError(f"{path}: no keys starting with {prefix!r} (expected NICE-SLAM's "
+                                f"{kind}.pt layout)")
+            try:
+                _load_matching(module, parts[name])
+            except (RuntimeError, KeyError) as e:
+                first = str(e).strip().splitlines()[0][:160]
+                raise DataError(f"{path}: {name} decoder does not match ({first})") from None
+
+
+def _load_matching(module: nn.Module, sd: dict[str, torch.Tensor]) -> None:
+    """Load every key the module has (strict on those; extra checkpoint keys are ignored, as
+    NICE-SLAM's ``strict=False``), raising KeyError when one of ours is missing."""
+    own = module.state_dict()
+    missing = [k for k in own if k not in sd]
+    if missing:
+        raise KeyError(f"missing {missing[0]}")
+    module.load_state_dict({k: sd[k] for k in own}, strict=True)
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

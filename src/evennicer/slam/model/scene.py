@@ -1,0 +1,199 @@
+"""``SceneModel``: feature grids + decoders, queried per point and stage (reference §4.4, §5.1).
+
+One trilinear lookup per point per level, shared by all decoders (reference §15 item 7): the
+middle feature is sampled once and fed to the middle decoder and, detached, to the fine decoder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ...config.schema import DecodersConfig, GridConfig
+from ...errors import DataError
+from .decoders import NiceDecoders, load_nice_checkpoint
+from .grids import FeatureGrids
+from .lookup import normalise, resolve_backend, trilinear
+
+STAGES = ("coarse", "middle", "fine", "color")
+OUTSIDE_RAW = 100.0
+BUNDLED_WEIGHTS = Path(__file__).resolve().parents[2] / "assets" / "decoders_nice.pt"
+WEIGHTS_FORMAT = "evennicer-decoders-1"
+
+
+class SceneModel(nn.Module):
+    """The neural scene: ``grids`` (:class:`FeatureGrids`) and ``decoders`` (:class:`NiceDecoders`).
+
+    bound: (3, 2) enlarged scene bound (``grids.scene_bound``). ``seed`` seeds the grid and
+    decoder initialisation (a private generator). ``dec_cfg.geometry`` chooses the middle/fine
+    decoder weights: ``online`` (random, learned by the mapper), ``pretrained`` (our bundled
+    file or ``dec_cfg.weights``), ``nice`` (NICE-SLAM's ``middle_fine.pt`` at ``dec_cfg.weights``,
+    a file or a folder holding ``middle_fine.pt`` [and ``coarse.pt``]).
+    """
+
+    def __init__(self, grid_cfg: GridConfig, dec_cfg: DecodersConfig, bound: torch.Tensor,
+                 device: torch.device | str = "cpu", seed: int = 0):
+        super().__init__()
+        gen = torch.Generator().manual_seed(int(seed))
+        self.grid_cfg = grid_cfg
+        self.dec_cfg = dec_cfg
+        self.grids = FeatureGrids(grid_cfg, bound, generator=gen)
+        self.decoders = NiceDecoders(dec_cfg, grid_cfg.c_dim, coarse=grid_cfg.use_coarse, generator=gen)
+        if dec_cfg.geometry == "pretrained":
+            load_geometry_weights(self.decoders, dec_cfg.weights)
+        elif dec_cfg.geometry == "nice":
+            if not dec_cfg.weights:
+                raise DataError("decoders.weights: geometry 'nice' needs the path of NICE-SLAM's "
+                                "middle_fine.pt (or of the folder holding it)")
+            w = Path(dec_cfg.weights)
+            mf, co = (w / "middle_fine.pt", w / "coarse.pt") if w.is_dir() else (w, w.parent / "coarse.pt")
+            load_nice_checkpoint(self.decoders, mf, co if grid_cfg.use_coarse and co.is_file() else None)
+        self.to(device)
+        self.backend = resolve_backend(grid_cfg.lookup, device)
+
+    # ------------------------------------------------------------------ properties and helpers
+    @property
+    def bound(self) -> torch.Tensor:
+        """(3, 2) float32 enlarged scene bound."""
+        return self.grids.bound
+
+    @property
+    def device(self) -> torch.device:
+        return self.grids.bound.device
+
+    def grid_parameters(self, names: tuple[str, ...] | list[str] | None = None) -> dict[str, nn.Parameter]:
+        """{level: Parameter (nz, ny, nx, C)} for optimiser groups / frustum masks."""
+        return {n: self.grids[n] for n in (names or self.grids.names)}
+
+    def decoder_parameters(self, name: str) -> list[nn.Parameter]:
+        """Parameters of one decoder: 'middle', 'fine', 'color' or 'coarse'."""
+        m = getattr(self.decoders, name)
+        return [] if m is None else list(m.parameters())
+
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[SceneModel]:
+        """Context: every parameter has requires_grad False inside (the tracker's frozen map);
+        the previous flags are restored on exit."""
+        flags = [(p, p.requires_grad) for p in self.parameters()]
+        for p, _ in flags:
+            p.requires_grad_(False)
+        try:
+            yield self
+        finally:
+            for p, f in flags:
+                p.requires_grad_(f)
+
+    def freeze(self) -> SceneModel:
+        """requires_grad False on every parameter (permanently; undo with requires_grad_(True))."""
+        return self.requires_grad_(False)
+
+    def inside(self, points: torch.Tensor) -> torch.Tensor:
+        """(N,) bool: strictly inside the bound on every axis."""
+        lo = self.bound[:, 0].to(points.dtype)
+        hi = self.bound[:, 1].to(points.dtype)
+        return ((points > lo) & (points < hi)).all(-1)
+
+    # ------------------------------------------------------------------------------- querying
+    def features(self, points: torch.Tensor, level: str,
+                 grids: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """Trilinear feature (N, C) of one level at world points (N, 3)."""
+        g = grids[level] if grids is not None and level in grids else self.grids[level]
+        p_nor = normalise(points, self.grids.level_bound(level))
+        return trilinear(g, p_nor, self.backend)
+
+    def query(self, points: torch.Tensor, stage: str = "color",
+              grids: dict[str, torch.Tensor] | None = None, autocast_bf16: bool = False
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw occupancy (N,) and colour (N, 3) at world points (N, 3).
+
+        stage: 'middle' (middle only), 'fine' (middle + fine residual), 'color' (fine occupancy
+        plus the colour decoder), 'coarse'. Colour is zeros except in 'color'. Points not
+        strictly inside the bound get raw occupancy 100 (alpha = 1). ``grids`` optionally
+        replaces levels by other tensors of the same shapes (e.g. a frustum-masked copy).
+        """
+        if stage not in STAGES:
+            raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+        dec = self.decoders
+        dtype = points.dtype
+        zeros3 = points.new_zeros(points.shape[0], 3)
+        if stage == "coarse":
+            if dec.coarse is None:
+                raise ValueError("stage 'coarse' needs grid.use_coarse: true")
+            f = self.features(points, "coarse", grids)
+            with _autocast(points, autocast_bf16):
+                occ = dec.coarse(f)
+            return self._mask_outside(points, occ.to(dtype).squeeze(-1)), zeros3
+
+        f_mid = self.features(points, "middle", grids)
+        f_fine = self.features(points, "fine", grids) if stage in ("fine", "color") else None
+        f_col = self.features(points, "color", grids) if stage == "color" else None
+        mlps = [dec.middle] + ([dec.fine] if f_fine is not None else [])
+        mlps += [dec.color] if f_col is not None else []
+        with _autocast(points, autocast_bf16):
+            embs = _embed_all(mlps, points)
+            occ = dec.middle(points, f_mid, embs[0])
+            if f_fine is not None:
+                occ = occ + dec.fine(points, torch.cat([f_fine, f_mid.detach()], -1), embs[1])
+            rgb = dec.color(points, f_col, embs[2])[:, :3].to(dtype) if f_col is not None else zeros3
+        return self._mask_outside(points, occ.to(dtype).squeeze(-1)), rgb
+
+    def _mask_outside(self, points: torch.Tensor, occ: torch.Tensor) -> torch.Tensor:
+        return torch.where(self.inside(points), occ, occ.new_full((), OUTSIDE_RAW))
+
+    # ------------------------------------------------------------------------------ persistence
+    @classmethod
+    def from_state_dict(cls, state: dict[str, torch.Tensor], grid_cfg: GridConfig,
+                        dec_cfg: DecodersConfig, device: torch.device | str = "cpu") -> SceneModel:
+        """Rebuild a model saved with ``state_dict()`` (the bound is read from the state)."""
+        import dataclasses
+
+        online = dataclasses.replace(dec_cfg, geometry="online")  # weights come from the state
+        model = cls(grid_cfg, online, state["grids.bound"].cpu(), device="cpu")
+        model.load_state_dict(state)
+        model.dec_cfg = dec_cfg
+        return model.to(device)
+
+
+def _embed_all(mlps: list, points: torch.Tensor) -> list[torch.Tensor]:
+    """The positional embeddings of several decoders in one matmul when all are Fourier."""
+    from .decoders import FourierEmbedding
+
+    if all(isinstance(m.embedder, FourierEmbedding) for m in mlps) and len(mlps) > 1:
+        bs = [m.embedder._B for m in mlps]
+        e = torch.sin(points @ torch.cat(bs, 1))
+        return list(e.split([b.shape[1] for b in bs], -1))
+    return [m.embedder(points) for m in mlps]
+
+
+def _autocast(points: torch.Tensor, enabled: bool):
+    if not enabled:
+        return contextlib.nullcontext()
+    return torch.autocast(points.device.type, dtype=torch.bfloat16)
+
+
+def load_geometry_weights(decoders: NiceDecoders, path: str | Path | None = None) -> dict:
+    """Load our pretrained middle/fine decoder file (``pretrain-decoders`` output; default the
+    bundled ``assets/decoders_nice.pt``). Returns its metadata."""
+    p = Path(path) if path else BUNDLED_WEIGHTS
+    if not p.is_file():
+        if path is None:
+            raise DataError(f"{p}: the bundled pretrained decoders are missing; run "
+                            "`evennicer pretrain-decoders` or use decoders.geometry: online")
+        raise DataError(f"{p}: decoder weights not found")
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise DataError(f"{p}: not a readable torch file ({type(e).__name__})") from None
+    if not isinstance(ck, dict) or ck.get("format") != WEIGHTS_FORMAT:
+        raise DataError(f"{p}: expected an evennicer decoder file (format {WEIGHTS_FORMAT!r}); "
+                        "for NICE-SLAM's middle_fine.pt use decoders.geometry: nice")
+    try:
+        decoders.load_geometry(ck)
+    except (RuntimeError, KeyError) as e:
+        first = str(e).strip().splitlines()[0][:160]
+        raise DataError(f"{p}: decoder shapes do not match the config ({first})") from None
+    return dict(ck.get("meta", {}))

@@ -1,0 +1,199 @@
+"""Renderer: box exit, sample layout, compositing, out-of-box occupancy, pose gradients, images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from evennicer.config.schema import DecodersConfig, GridConfig, RenderingConfig
+from evennicer.geometry import PinholeCamera, camera_rays, se3_exp
+from evennicer.slam.model import SceneModel, scene_bound
+from evennicer.slam.render import composite, ray_box_exit, render_image, render_rays, sample_depths
+
+
+def test_ray_box_exit():
+    bound = torch.tensor([[0.0, 2.0], [0.0, 1.0], [-1.0, 4.0]])
+    o = torch.tensor([[1.0, 0.5, 0.0], [1.0, 0.5, 0.0], [1.0, 0.5, 0.0]])
+    d = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [-0.5, 0.25, 0.0]])
+    t = ray_box_exit(o, d, bound, pad=0.0)
+    torch.testing.assert_close(t, torch.tensor([4.0, 1.0, 2.0]))
+    assert torch.allclose(ray_box_exit(o, d, bound), t + 0.01)
+
+
+def test_sample_layout_with_depth():
+    cfg = RenderingConfig()
+    depth = torch.tensor([2.0, 1.0, 0.0])
+    far_bb = torch.tensor([10.0, 1.5, 3.0])
+    z = sample_depths(far_bb, depth, cfg)
+    assert z.shape == (3, 48) and z.dtype == torch.float32
+    assert torch.all(z[:, 1:] >= z[:, :-1])
+    # ray 0: uniform 0.02 .. min(10, 1.2 * 2 = 2.4); surface 1.9 .. 2.1
+    exp0 = torch.cat([torch.linspace(0.02, 2.4, 32), torch.linspace(1.9, 2.1, 16)]).sort().values
+    torch.testing.assert_close(z[0], exp0)
+    # ray 1: far = min(box exit 1.5, 2.4) = 1.5; near = 0.01
+    exp1 = torch.cat([torch.linspace(0.01, 1.5, 32), torch.linspace(0.95, 1.05, 16)]).sort().values
+    torch.testing.assert_close(z[1], exp1)
+    # ray 2 (d = 0): uniform 0 .. 2.4, surface in [0.001, max d = 2]
+    exp2 = torch.cat([torch.linspace(0.0, 2.4, 32), torch.linspace(0.001, 2.0, 16)]).sort().values
+    torch.testing.assert_close(z[2], exp2)
+
+
+def test_sample_layout_without_depth_and_perturb():
+    cfg = RenderingConfig()
+    z = sample_depths(torch.tensor([3.0, 5.0]), None, cfg)
+    assert z.shape == (2, 32)
+    torch.testing.assert_close(z[1], torch.linspace(0.01, 5.0, 32))
+    cfg_p = RenderingConfig(perturb=True)
+    z1 = sample_depths(torch.tensor([3.0]), None, cfg_p, generator=torch.Generator().manual_seed(0))
+    z2 = sample_depths(torch.tensor([3.0]), None, cfg_p, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(z1, z2) and not torch.allclose(z1, z[:1] * 0 + torch.linspace(0.01, 3.0, 32))
+    assert z1.min() >= 0.01 - 1e-6 and z1.max() <= 3.0 + 1e-6
+
+
+def test_composite_hand_computed():
+    alpha = torch.tensor([[0.5, 0.2, 0.9], [0.0, 1.0, 0.3]], dtype=torch.float64)
+    raw = torch.log(alpha / (1 - alpha)) / 10.0  # sigmoid(10 raw) = alpha
+    z = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 4.0]], dtype=torch.float64)
+    rgb = torch.rand(2, 3, 3, dtype=torch.float64)
+    out = composite(raw, rgb, z)
+    e = 1e-10
+    w0 = [0.5, 0.2 * (0.5 + e), 0.9 * (0.5 + e) * (0.8 + e)]
+    w1 = [0.0, 1.0 * (1 + e), 0.3 * (1 + e) * (0 + e)]
+    w = torch.tensor([w0, w1], dtype=torch.float64)
+    torch.testing.assert_close(out.weights, w)
+    d = (w * z).sum(-1)
+    torch.testing.assert_close(out.depth, d)
+    torch.testing.assert_close(out.rgb, (w[..., None] * rgb).sum(1))
+    torch.testing.assert_close(out.depth_var, (w * (z - d[:, None]) ** 2).sum(-1))
+    assert abs(out.depth[1].item() - 2.0) < 1e-6
+
+
+def _model(backend="numba", dtype=torch.float32, c_dim=8):
+    gcfg = GridConfig(bound=[[-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0]], lookup=backend, c_dim=c_dim,
+                      bound_divisible=0.0, middle=0.5, fine=0.25, color=0.25)
+    m = SceneModel(gcfg, DecodersConfig(fourier_scale=2.0, hidden=16), scene_bound(gcfg), seed=3)
+    with torch.no_grad():
+        for _, p in m.grids.items():
+            p.normal_(0, 0.3, generator=torch.Generator().manual_seed(4))
+    return m.to(dtype)
+
+
+def _plane_model(backend="numba", dtype=torch.float64, z0=0.3, slope=4.0):
+    """Occupancy raw = slope * (z - z0) through the middle grid (a plane at world z = z0; occupied
+    beyond), fine residual zero, colour decoder random."""
+    m = _model(backend, torch.float32)
+    mid = m.decoders.middle
+    with torch.no_grad():
+        for p in mid.parameters():
+            p.zero_()
+        mid.fc_c[4].weight[0, 0] = 1.0
+        mid.output_linear.weight[0, 0] = 1.0
+        m.decoders.fine.output_linear.weight.zero_()
+        m.decoders.fine.output_linear.bias.zero_()
+        m.grids.middle[..., 0] = slope * (m.grids.node_positions("middle")[..., 2] - z0)
+    return m.to(dtype)
+
+
+def test_out_of_box_points_give_alpha_one():
+    m = _model()
+    cfg = RenderingConfig(n_samples=8, n_surface=0)
+    o = torch.tensor([[3.0, 0.0, 0.0]])  # starts outside the box, looking away
+    d = torch.tensor([[1.0, 0.0, 0.0]])
+    out = render_rays(m, o, d, None, cfg)
+    assert abs(out.weights[0, 0].item() - 1.0) < 1e-6
+    torch.testing.assert_close(out.depth, out.z[:, 0])
+    raw, _ = m.query(torch.tensor([[1.5, 0.0, 0.0]]), "color")
+    assert torch.sigmoid(10 * raw).item() == 1.0
+
+
+def _pose(xi: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+    return se3_exp(xi) @ base
+
+
+@pytest.mark.parametrize("backend", ["numba", "grid_sample"])
+def test_pose_gradient_matches_finite_differences(backend):
+    m = _plane_model(backend).freeze()
+    # narrow view: every ray stays inside the box up to far = 1.2 max depth, so the (detached,
+    # pose-dependent) box exit never moves the samples and finite differences see a smooth function
+    cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
+    base = torch.eye(4, dtype=torch.float64)
+    base[:3, 3] = torch.tensor([0.1, -0.2, -0.9], dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    u = torch.randint(0, 16, (6,), generator=g).double()
+    v = torch.randint(0, 12, (6,), generator=g).double()
+    depth = torch.rand(6, generator=g, dtype=torch.float64) * 0.2 + 1.1
+    cfg = RenderingConfig(n_samples=16, n_surface=8)
+
+    def f(xi):
+        o, d = camera_rays(cam, _pose(xi, base), u, v)
+        out = render_rays(m, o, d, depth, cfg)
+        return out.depth, out.rgb
+
+    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(f, (xi,), eps=1e-6, atol=1e-5)
+    dep, rgb = f(xi)
+    assert torch.all((dep - 1.2).abs() < 0.05)  # the plane z = 0.3 seen from z = -0.9
+    (gd,) = torch.autograd.grad(dep.sum(), xi, retain_graph=True)
+    assert torch.isfinite(gd).all()
+    # moving 1 m towards the plane shortens 6 depths by about 1 m each (the fixed samples make
+    # the rendered depth only approximately linear in the pose)
+    assert -7.5 < gd[2].item() < -4.5
+    (gc,) = torch.autograd.grad(rgb.sum(), xi)
+    assert torch.isfinite(gc).all() and gc.abs().sum() > 0
+
+
+def test_pose_gradient_float32_finite_nonzero():
+    m = _model()
+    m.freeze()
+    cam = PinholeCamera(24, 32, 20.0, 20.0, 15.5, 11.5)
+    c2w = torch.eye(4)
+    c2w[2, 3] = -0.9
+    c2w.requires_grad_()
+    u = torch.arange(0, 32, 3).float()
+    v = torch.full_like(u, 11.0)
+    o, d = camera_rays(cam, c2w, u, v)
+    out = render_rays(m, o, d, torch.full_like(u, 1.2), RenderingConfig())
+    (g,) = torch.autograd.grad(out.depth.sum() + out.rgb.sum(), c2w)
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+
+
+def test_render_image_scales_chunks_and_grad():
+    m = _model()
+    m.freeze()
+    cam = PinholeCamera(48, 64, 40.0, 40.0, 31.5, 23.5)
+    c2w = torch.eye(4)
+    c2w[2, 3] = -0.9
+    depth = torch.full((48, 64), 1.3)
+    full = render_image(m, cam, c2w, RenderingConfig(ray_batch=10_000), depth=depth)
+    assert full.depth.shape == (48, 64) and full.rgb.shape == (48, 64, 3)
+    chunked = render_image(m, cam, c2w, RenderingConfig(ray_batch=500), depth=depth)
+    torch.testing.assert_close(chunked.depth, full.depth)
+    small = render_image(m, cam, c2w, RenderingConfig(ray_batch=100), depth=depth, scale=0.25)
+    assert small.depth.shape == (12, 16)
+    # the low-res pixel (0, 0) sits at full-res (1.5, 1.5): compare with a direct ray
+    o, d = camera_rays(cam, c2w, torch.tensor([1.5]), torch.tensor([1.5]))
+    ref = render_rays(m, o, d, torch.tensor([1.3]), RenderingConfig(), depth_max=1.3)
+    torch.testing.assert_close(small.depth[0, 0], ref.depth[0], atol=1e-5, rtol=1e-5)
+    assert not small.depth.requires_grad
+
+    # gradient to the pose through checkpointed chunks equals the plain (one-chunk) gradient
+    grads = []
+    for rb in (50, 10_000):
+        pose = c2w.clone().requires_grad_()
+        out = render_image(m, cam, pose, RenderingConfig(ray_batch=rb), depth=depth, scale=0.25, grad=True)
+        (g,) = torch.autograd.grad(out.depth.sum() + out.rgb.sum(), pose)
+        grads.append(g)
+    assert torch.isfinite(grads[0]).all() and grads[0].abs().sum() > 0
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-4, rtol=1e-4)
+
+
+def test_render_image_accepts_numpy_pose_and_lowres_depth():
+    m = _model()
+    cam = PinholeCamera(48, 64, 40.0, 40.0, 31.5, 23.5)
+    c2w = np.eye(4)
+    c2w[2, 3] = -0.9
+    out = render_image(m, cam, c2w, RenderingConfig(), depth=np.full((24, 32), 1.3, np.float32), scale=0.5)
+    assert out.depth.shape == (24, 32) and torch.isfinite(out.depth).all()
+    with pytest.raises(ValueError):
+        render_image(m, cam, c2w, RenderingConfig(), depth=np.ones((5, 5), np.float32), scale=0.5)

@@ -1,0 +1,293 @@
+"""Scene model: grids (bound rule, shapes, coordinate order), trilinear lookup (both backends),
+decoders (parameter counts, stage semantics, NICE-SLAM checkpoint layout)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from evennicer.config.schema import DecodersConfig, GridConfig
+from evennicer.errors import ConfigError, DataError
+from evennicer.geometry import PinholeCamera
+from evennicer.slam.model import (
+    FeatureGrids,
+    NiceDecoders,
+    SceneModel,
+    count_parameters,
+    enlarge_bound,
+    estimate_bound,
+    load_nice_checkpoint,
+    normalise,
+    scene_bound,
+    trilinear,
+)
+
+BACKENDS = ["numba", "grid_sample"]
+
+# reference §3.2: config bound, enlarged hi, (z, y, x) shapes of middle, fine/color, coarse
+REPLICA = {
+    "room0": ([[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]], [8.94, 5.76, 3.54], (22, 28, 37), (44, 56, 74),
+              (7, 8, 11)),
+    "room1": ([[-7.0, 2.8], [-4.6, 4.3], [-3.0, 2.9]], [2.92, 4.36, 3.08], (19, 28, 31), (38, 56, 62),
+              (6, 8, 9)),
+    "room2": ([[-4.3, 9.5], [-6.7, 5.2], [-6.4, 4.2]], [9.78, 5.46, 4.48], (34, 38, 44), (68, 76, 88),
+              (10, 12, 14)),
+    "office0": ([[-5.5, 5.9], [-6.7, 5.4], [-4.7, 5.3]], [6.02, 5.46, 5.54], (32, 38, 36), (64, 76, 72),
+                (10, 12, 11)),
+    "office1": ([[-5.3, 6.5], [-5.1, 6.0], [-4.5, 5.2]], [6.54, 6.10, 5.42], (31, 35, 37), (62, 70, 74),
+                (9, 11, 11)),
+    "office2": ([[-5.0, 4.6], [-4.4, 6.9], [-2.8, 3.1]], [4.92, 7.12, 3.28], (19, 36, 31), (38, 72, 62),
+                (6, 11, 9)),
+    "office3": ([[-6.7, 5.1], [-7.5, 4.9], [-2.8, 3.5]], [5.14, 4.98, 3.60], (20, 39, 37), (40, 78, 74),
+                (6, 12, 11)),
+    "office4": ([[-3.7, 7.8], [-4.8, 6.7], [-3.7, 4.1]], [7.82, 6.72, 4.30], (25, 36, 36), (50, 72, 72),
+                (8, 11, 11)),
+}
+
+
+def direct_trilinear(grid: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Textbook trilinear interpolation with border clamping, written independently:
+    grid (D, H, W, C), p (N, 3) in [-1, 1] (x -> W, y -> H, z -> D)."""
+    d, h, w, _ = grid.shape
+    sizes = torch.tensor([w, h, d], dtype=p.dtype)
+    x = ((p + 1) / 2 * (sizes - 1)).clamp(torch.zeros(3, dtype=p.dtype), sizes - 1)
+    i0 = torch.minimum(torch.floor(x.detach()), sizes - 2).long()
+    f = x - i0.to(p.dtype)
+    out = 0
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                wgt = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1])
+                       * (f[:, 2] if dz else 1 - f[:, 2]))
+                out = out + wgt[:, None] * grid[i0[:, 2] + dz, i0[:, 1] + dy, i0[:, 0] + dx]
+    return out
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lookup_matches_direct_formula_values_and_gradients(backend):
+    g = torch.Generator().manual_seed(1)
+    grid = torch.randn(4, 5, 6, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    inside = torch.rand(40, 3, generator=g, dtype=torch.float64) * 1.96 - 0.98
+    outside = torch.tensor([[1.3, 0.2, -0.1], [-1.4, -1.2, 0.5], [0.1, 0.3, 2.0]], dtype=torch.float64)
+    p = torch.cat([inside, outside]).requires_grad_()
+    w_out = torch.randn(p.shape[0], 3, generator=g, dtype=torch.float64)
+
+    ours = trilinear(grid, p, backend)
+    ref = direct_trilinear(grid, p)
+    torch.testing.assert_close(ours, ref, atol=1e-12, rtol=1e-10)
+    g_ours = torch.autograd.grad((ours * w_out).sum(), [grid, p])
+    g_ref = torch.autograd.grad((ref * w_out).sum(), [grid, p])
+    torch.testing.assert_close(g_ours[0], g_ref[0], atol=1e-12, rtol=1e-10)
+    torch.testing.assert_close(g_ours[1], g_ref[1], atol=1e-10, rtol=1e-8)
+    assert torch.all(g_ours[1][-3:][torch.abs(p[-3:]) > 1] == 0)  # clamped axes: no gradient
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_lookup_gradcheck(backend):
+    g = torch.Generator().manual_seed(2)
+    grid = torch.randn(3, 4, 5, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    p = (torch.rand(12, 3, generator=g, dtype=torch.float64) * 1.8 - 0.9).requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b: trilinear(a, b, backend), (grid, p))
+
+
+def test_numba_matches_grid_sample_float32_and_only_point_grad_when_frozen():
+    g = torch.Generator().manual_seed(3)
+    grid = torch.randn(9, 10, 11, 32, generator=g)
+    p = (torch.rand(500, 3, generator=g) * 2.2 - 1.1).requires_grad_()
+    a = trilinear(grid, p, "numba")
+    b = trilinear(grid, p, "grid_sample")
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    (ga,) = torch.autograd.grad(a.sum(), [p])
+    (gb,) = torch.autograd.grad(b.sum(), [p])
+    torch.testing.assert_close(ga, gb, atol=1e-3, rtol=1e-4)
+    assert grid.grad is None
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_coordinate_order_one_hot(backend):
+    cfg = GridConfig(bound=[[0.0, 1.0], [0.0, 1.5], [0.0, 2.0]], bound_divisible=0.0, c_dim=4, lookup=backend)
+    grids = FeatureGrids(cfg, scene_bound(cfg))
+    nz, ny, nx = grids.shape_of("middle")
+    assert (nx, ny, nz) == (3, 4, 6)  # int(L / 0.32)
+    k, j, i = 4, 1, 2  # (z, y, x) voxel
+    with torch.no_grad():
+        grids.middle.zero_()
+        grids.middle[k, j, i, 3] = 1.0
+    pos = grids.node_positions("middle")[k, j, i]
+    lo, hi = grids.bound[:, 0], grids.bound[:, 1]
+    spacing = (hi - lo) / torch.tensor([nx - 1, ny - 1, nz - 1])
+    torch.testing.assert_close(pos, lo + torch.tensor([i, j, k]) * spacing)
+    f = trilinear(grids.middle.detach(), normalise(pos[None], grids.bound), backend)
+    torch.testing.assert_close(f[0], torch.tensor([0.0, 0.0, 0.0, 1.0]), atol=1e-5, rtol=0)
+    # a neighbouring node sees nothing
+    f2 = trilinear(grids.middle.detach(), normalise(grids.node_positions("middle")[k - 1, j, i][None],
+                                                    grids.bound), backend)
+    assert f2.abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("scene", sorted(REPLICA))
+def test_replica_grid_shapes(scene):
+    bound, hi, middle, fine, coarse = REPLICA[scene]
+    cfg = GridConfig(bound=bound, use_coarse=True, c_dim=1)
+    b = scene_bound(cfg)
+    np.testing.assert_allclose(b[:, 1].numpy(), hi, atol=1e-5)
+    np.testing.assert_allclose(b[:, 0].numpy(), np.array(bound)[:, 0], atol=1e-6)
+    grids = FeatureGrids(cfg, b)
+    assert grids.shape_of("middle") == middle
+    assert grids.shape_of("fine") == fine
+    assert grids.shape_of("color") == fine
+    assert grids.shape_of("coarse") == coarse
+
+
+def test_bound_rule_and_errors():
+    b = enlarge_bound([[0, 0.64], [0, 0.5], [1, 1.1]], 0.32)
+    np.testing.assert_allclose(b[:, 1], [0.96, 0.64, 1.32])  # always strictly grows
+    with pytest.raises(ConfigError, match="grid.bound"):
+        scene_bound(GridConfig())
+    with pytest.raises(ConfigError, match="grid.bound"):
+        scene_bound(GridConfig(bound=[[1, 0], [0, 1], [0, 1]]))
+    b2 = scene_bound(GridConfig(), fallback_bound=[[0, 1], [0, 1], [0, 1]])
+    assert b2.dtype == torch.float32 and b2.shape == (3, 2)
+
+
+def test_grid_init_std():
+    cfg = GridConfig(bound=[[0, 3.2], [0, 3.2], [0, 3.2]])
+    grids = FeatureGrids(cfg, scene_bound(cfg), torch.Generator().manual_seed(0))
+    assert abs(grids.middle.std().item() - 0.01) < 1e-3
+    assert abs(grids.fine.std().item() - 1e-4) < 1e-5
+    assert abs(grids.color.std().item() - 0.01) < 1e-3
+    assert all(isinstance(p, torch.nn.Parameter) for _, p in grids.items())
+
+
+def test_estimate_bound_from_depth():
+    cam = PinholeCamera(48, 64, 40.0, 40.0, 31.5, 23.5)
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[0, 0] = 0.0
+    c2w = np.eye(4)
+    c2w[:3, 3] = [1.0, 0.5, -1.0]
+    b = np.array(estimate_bound([depth], [c2w], cam, margin=0.1, percentile=0.0))
+    # the plane z = 2 in camera: x in [-31.5/40*2, 32.5/40*2] around the camera
+    np.testing.assert_allclose(b[2], [-1.0 - 0.1, 1.0 + 0.1], atol=1e-6)
+    np.testing.assert_allclose(b[0], [1.0 - 31.5 / 20 - 0.1, 1.0 + 31.5 / 20 + 0.1], atol=1e-6)
+    with pytest.raises(ConfigError):
+        estimate_bound([np.zeros((4, 4), np.float32)], [c2w], cam)
+
+
+def test_decoder_parameter_counts():
+    cfg = DecodersConfig()
+    dec = NiceDecoders(cfg, 32, coarse=True)
+    assert count_parameters(dec.middle) == 15800
+    assert count_parameters(dec.fine) == 20920
+    assert count_parameters(dec.color) == 15899
+    assert count_parameters(dec.coarse) == 6337
+    assert dec.middle.embedder._B.shape == (3, 93)
+
+
+def _tiny_model(backend="numba", **dec):
+    gcfg = GridConfig(bound=[[0, 1.0], [0, 1.0], [0, 1.0]], lookup=backend, c_dim=8)
+    return SceneModel(gcfg, DecodersConfig(fourier_scale=3.0, **dec), scene_bound(gcfg), seed=0)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_stage_semantics(backend):
+    m = _tiny_model(backend)
+    with torch.no_grad():
+        for _, p in m.grids.items():
+            p.normal_(0, 0.5)
+    pts = torch.rand(64, 3) * 0.9 + 0.05
+    r_mid, c_mid = m.query(pts, "middle")
+    r_fine, _ = m.query(pts, "fine")
+    r_col, c_col = m.query(pts, "color")
+    f_mid = m.features(pts, "middle")
+    f_fine = m.features(pts, "fine")
+    residual = m.decoders.fine(pts, torch.cat([f_fine, f_mid], -1))[:, 0]
+    torch.testing.assert_close(r_fine, r_mid + residual, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(r_col, r_fine)
+    assert torch.all(c_mid == 0) and c_col.abs().sum() > 0
+    torch.testing.assert_close(c_col, m.decoders.color(pts, m.features(pts, "color"))[:, :3])
+
+    # no gradient reaches grid_middle through the fine decoder
+    g_fine = torch.autograd.grad(r_fine.sum(), m.grids.middle, retain_graph=True)[0]
+    g_mid = torch.autograd.grad(r_mid.sum(), m.grids.middle)[0]
+    torch.testing.assert_close(g_fine, g_mid, atol=1e-6, rtol=1e-5)
+    assert g_mid.abs().sum() > 0
+    r_res = m.query(pts, "fine")[0] - m.query(pts, "middle")[0]
+    g_res = torch.autograd.grad(r_res.sum(), [m.grids.middle, m.grids.fine], allow_unused=True)
+    assert g_res[0] is None or g_res[0].abs().max() < 1e-6
+    assert g_res[1].abs().sum() > 0
+
+
+def test_outside_points_are_occupied():
+    m = _tiny_model()
+    np.testing.assert_allclose(m.bound[:, 1].numpy(), 1.28, atol=1e-6)  # [0, 1] enlarged to 4 * 0.32
+    pts = torch.tensor([[0.5, 0.5, 0.5], [1.3, 0.5, 0.5], [0.5, -0.2, 0.5], [0.5, 0.5, 1.2]])
+    raw, _ = m.query(pts, "color")
+    assert raw[0] != 100.0 and raw[3] != 100.0
+    assert torch.all(raw[1:3] == 100.0)
+
+
+def test_frozen_context_and_state_roundtrip(tmp_path):
+    m = _tiny_model()
+    with m.frozen():
+        assert not any(p.requires_grad for p in m.parameters())
+        pts = torch.rand(10, 3, requires_grad=True)
+        raw, rgb = m.query(pts, "color")
+        (g,) = torch.autograd.grad(raw.sum() + rgb.sum(), [pts])
+        assert torch.isfinite(g).all() and g.abs().sum() > 0
+    assert all(p.requires_grad for p in m.parameters())
+    torch.save(m.state_dict(), tmp_path / "m.pt")
+    m2 = SceneModel.from_state_dict(torch.load(tmp_path / "m.pt"), m.grid_cfg, m.dec_cfg)
+    pts = torch.rand(20, 3)
+    torch.testing.assert_close(m2.query(pts, "color")[0], m.query(pts, "color")[0])
+    m3 = _tiny_model()  # same seed -> same init; different seed -> different
+    assert torch.equal(m3.grids.middle, m.grids.middle)
+    gcfg = m.grid_cfg
+    m4 = SceneModel(gcfg, m.dec_cfg, scene_bound(gcfg), seed=1)
+    assert not torch.equal(m4.grids.middle, m.grids.middle)
+
+
+def test_bf16_autocast_close_to_float32():
+    m = _tiny_model()
+    pts = torch.rand(200, 3)
+    r32, c32 = m.query(pts, "color")
+    r16, c16 = m.query(pts, "color", autocast_bf16=True)
+    assert r16.dtype == torch.float32
+    assert (r16 - r32).abs().max() < 0.05 * (r32.abs().max() + 1)
+    assert not torch.equal(r16, r32)
+
+
+def test_load_nice_checkpoint_layout(tmp_path):
+    cfg = DecodersConfig()
+    src = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(5))
+    model_sd = {"encoder.conv.weight": torch.zeros(3)}
+    model_sd.update({"decoder.coarse." + k: v for k, v in src.middle.state_dict().items()})
+    model_sd.update({"decoder.fine." + k: v for k, v in src.fine.state_dict().items()})
+    torch.save({"model": model_sd}, tmp_path / "middle_fine.pt")
+    torch.save({"model": {"decoder." + k: v for k, v in src.coarse.state_dict().items()}},
+               tmp_path / "coarse.pt")
+    dst = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(6))
+    assert not torch.equal(dst.middle.embedder._B, src.middle.embedder._B)
+    load_nice_checkpoint(dst, tmp_path / "middle_fine.pt", tmp_path / "coarse.pt")
+    for name in ("middle", "fine", "coarse"):
+        for (k, a), (_, b) in zip(getattr(src, name).state_dict().items(),
+                                  getattr(dst, name).state_dict().items()):
+            assert torch.equal(a, b), (name, k)
+    assert not torch.equal(dst.color.embedder._B, src.color.embedder._B)  # colour stays online
+
+    # through SceneModel's config switch (a folder holding middle_fine.pt)
+    gcfg = GridConfig(bound=[[0, 1], [0, 1], [0, 1]])
+    m = SceneModel(gcfg, dataclasses.replace(cfg, geometry="nice", weights=str(tmp_path)), scene_bound(gcfg))
+    assert torch.equal(m.decoders.fine.pts_linears[3].weight, src.fine.pts_linears[3].weight)
+
+    bad = tmp_path / "bad.pt"
+    torch.save({"model": {"decoder.foo.weight": torch.zeros(1)}}, bad)
+    with pytest.raises(DataError, match="bad.pt"):
+        load_nice_checkpoint(dst, bad)
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(DataError, match="junk.pt"):
+        load_nice_checkpoint(dst, tmp_path / "junk.pt")
+    with pytest.raises(DataError, match="missing.pt"):
+        load_nice_checkpoint(dst, tmp_path / "missing.pt")
