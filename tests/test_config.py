@@ -77,7 +77,7 @@ def test_resolved_config_round_trips(tmp_path):
 def test_bundled_configs_all_load():
     from evennicer.config.loader import BUNDLED
 
-    names = sorted(BUNDLED.rglob("*.yaml"))
+    names = sorted(p for p in BUNDLED.rglob("*.yaml") if p.parent.name != "bench")  # bench/: suites
     assert names
     for p in names:
         load_config(p)

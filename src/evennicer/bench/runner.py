@@ -1,0 +1,104 @@
+"""``run_bench``: prepare scenes, run the missing jobs on an executor, write tables and chart.
+
+Resumable: a job whose run directory holds ``metrics.json`` is skipped; a failed job leaves its
+error in ``status.json`` (and its commands' output in ``logs/``) and is retried on the next call.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from ..runs import atomic_write_json, atomic_write_text
+from .jobs import default_commands, make_executor, prepare_scene, run_job
+from .suite import Job, Suite, dump_suite, expand_jobs
+from .tables import collect, write_outputs
+
+
+def job_done(job: Job) -> bool:
+    return (Path(job.run_dir) / "metrics.json").is_file()
+
+
+def _log_name(text: str) -> str:
+    return text.replace("/", "__")
+
+
+def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", jobs: int | None = None,
+              address: str | None = None, root: str | None = None, dry_run: bool = False,
+              commands: dict[str, list[str]] | None = None, timeout: float | None = None,
+              progress: Callable[[str], None] | None = None) -> dict:
+    """Run ``suite`` into ``bench_dir``. Returns {jobs, done, skipped, failed (list of {id, error}),
+    files, seconds}. ``commands`` replaces the per-step command prefix (default
+    ``python -m evennicer``) — e.g. an injected ``run`` for tests."""
+    t0 = time.time()
+    bench_dir = Path(bench_dir)
+    all_jobs = expand_jobs(suite, bench_dir, root)
+    cmds = default_commands()
+    cmds.update(commands or {})
+    todo = [j for j in all_jobs if not job_done(j)]
+    skipped = [j.id for j in all_jobs if job_done(j)]
+    say = progress or (lambda s: None)
+    result: dict = {"suite": suite.name, "bench_dir": str(bench_dir), "jobs": len(all_jobs),
+                    "skipped": skipped, "todo": [j.id for j in todo], "failed": [], "done": [],
+                    "dry_run": dry_run}
+    if dry_run:
+        result["plan"] = [{"id": j.id, "done": job_done(j), "run_dir": j.run_dir,
+                           "command": cmds["run"] + ["run", j.config, "--out", j.run_dir]
+                           + [a for o in j.overrides for a in ("--set", o)]} for j in all_jobs]
+        return result
+    bench_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(bench_dir / "suite.yaml", dump_suite(suite))
+    logs = bench_dir / "logs"
+    status_path = bench_dir / "status.json"
+    status = json.loads(status_path.read_text()) if status_path.is_file() else {}
+    ex = make_executor(executor, jobs, address) if todo else None  # nothing to run: no Ray start
+    try:
+        # 1) scenes that a job still needs: synthesize, simulate events
+        needed = {j.scene for j in todo}
+        by_name = {s.name: s for s in suite.scenes}
+        needs_events = {s: any(m.events for m in suite.methods) for s in needed}
+        scene_tasks = []
+        for name in sorted(needed):
+            sc = by_name[name]
+            ddir = next(j.dataset_dir for j in todo if j.scene == name)
+            scene_tasks.append({"name": name, "dataset_dir": ddir, "synth": sc.synth,
+                                "events": needs_events[name], "commands": cmds,
+                                "log": str(logs / f"scene__{name}.log"), "timeout": timeout})
+        bad_scenes: dict[str, str] = {}
+        for task, res in (ex.map(prepare_scene, scene_tasks) if ex else ()):
+            say(f"scene {task['name']}: {'ready' if res['ok'] else res['error']}")
+            if not res["ok"]:
+                bad_scenes[task["name"]] = res["error"]
+        # 2) jobs
+        tasks = []
+        for j in todo:
+            if j.scene in bad_scenes:
+                err = f"scene {j.scene}: {bad_scenes[j.scene]}"
+                result["failed"].append({"id": j.id, "error": err})
+                status[j.id] = {"ok": False, "error": err, "time": time.time()}
+                continue
+            tasks.append({"id": j.id, "job": j.to_dict(), "commands": cmds,
+                          "log": str(logs / f"{_log_name(j.id)}.log"), "timeout": timeout})
+        for task, res in (ex.map(run_job, tasks) if ex else ()):
+            status[task["id"]] = {"ok": res["ok"], "error": res.get("error"), "status": res.get("status"),
+                                  "seconds": res.get("seconds"), "time": time.time()}
+            atomic_write_json(status_path, status)
+            if res["ok"]:
+                result["done"].append(task["id"])
+                say(f"done   {task['id']} ({res.get('status')}, {res.get('seconds', 0):.0f} s)")
+            else:
+                result["failed"].append({"id": task["id"], "error": res.get("error")})
+                say(f"FAILED {task['id']}: {res.get('error')}")
+    finally:
+        if ex is not None:
+            ex.close()
+    atomic_write_json(status_path, status)
+    rows = collect([j.to_dict() for j in all_jobs])
+    files = write_outputs(bench_dir, rows, [s.name for s in suite.scenes], [m.name for m in suite.methods],
+                          list(suite.tau), suite.name, result["failed"])
+    result["files"] = {k: str(v) for k, v in files.items()}
+    result["rows"] = len(rows)
+    result["seconds"] = time.time() - t0
+    return result

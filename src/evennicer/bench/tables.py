@@ -1,0 +1,187 @@
+"""Collect finished jobs' metrics into the paper's tables (Markdown + CSV) and the success chart.
+
+Table 1: ATE RMSE (cm, SE(3)-aligned) per method x tau (rows) and scene (columns); a run that lost
+track shows F(n) instead, n = frames processed. With several seeds a cell is the mean over the
+seeds that completed, followed by the failures. Table 2: mapping metrics (Depth L1, Acc., Comp. in
+cm, Comp. ratio in %) of completed runs, mean over seeds. Success rate = completed / finished runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..runs import atomic_path, atomic_write_text
+
+COLUMNS = ("scene", "method", "tau", "seed", "status", "failed_at", "frames_processed", "frames_total",
+           "ate_rmse_cm", "ate_unaligned_rmse_cm", "depth_l1_cm", "accuracy_cm", "completion_cm",
+           "completion_ratio_pct", "psnr", "ssim", "seconds_per_frame", "run_dir")
+MAP_KEYS = (("depth_l1_cm", "Depth L1 [cm]"), ("accuracy_cm", "Acc. [cm]"), ("completion_cm", "Comp. [cm]"),
+            ("completion_ratio_pct", "Comp. ratio [%]"))
+
+
+def row_from_metrics(job: dict, metrics: dict) -> dict:
+    m, d, r = metrics.get("mesh", {}), metrics.get("depth_l1", {}), metrics.get("render", {})
+    return {
+        "scene": job["scene"], "method": job["method"], "tau": job["tau"], "seed": job["seed"],
+        "status": metrics.get("status"), "failed_at": metrics.get("failed_at"),
+        "frames_processed": metrics.get("frames_processed"), "frames_total": metrics.get("frames_total"),
+        "ate_rmse_cm": metrics.get("ate_rmse_cm"),
+        "ate_unaligned_rmse_cm": metrics.get("ate_unaligned_rmse_cm"),
+        "depth_l1_cm": d.get("depth_l1_cm"), "accuracy_cm": m.get("accuracy_cm"),
+        "completion_cm": m.get("completion_cm"), "completion_ratio_pct": m.get("completion_ratio_pct"),
+        "psnr": r.get("psnr"), "ssim": r.get("ssim"), "seconds_per_frame": metrics.get("seconds_per_frame"),
+        "run_dir": job["run_dir"],
+    }
+
+
+def collect(jobs: list[dict]) -> list[dict]:
+    """Rows of the jobs whose run directory holds metrics.json."""
+    rows = []
+    for j in jobs:
+        p = Path(j["run_dir"]) / "metrics.json"
+        if p.is_file():
+            try:
+                rows.append(row_from_metrics(j, json.loads(p.read_text())))
+            except ValueError:
+                continue
+    return rows
+
+
+def _order(values) -> list:
+    seen: list = []
+    for v in values:
+        if v not in seen:
+            seen.append(v)
+    return seen
+
+
+def _ok(r: dict) -> bool:
+    return r["status"] == "completed"
+
+
+def ate_cell(rows: list[dict]) -> str:
+    if not rows:
+        return "-"
+    good = [r["ate_rmse_cm"] for r in rows if _ok(r) and r["ate_rmse_cm"] is not None]
+    fails = [f"F({r['failed_at']})" for r in rows if not _ok(r)]
+    parts = []
+    if good:
+        s = f"{np.mean(good):.2f}"
+        if len(good) > 1:
+            s += f" ± {np.std(good):.2f}"
+        parts.append(s)
+    return ", ".join(parts + fails)
+
+
+def table1(rows: list[dict], scenes: list[str], methods: list[str], taus: list[int]) -> list[list[str]]:
+    header = ["method", "τ"] + scenes + ["success"]
+    out = [header]
+    for me in methods:
+        for tau in taus:
+            sel = [r for r in rows if r["method"] == me and r["tau"] == tau]
+            if not sel:
+                continue
+            line = [me, str(tau)]
+            for sc in scenes:
+                line.append(ate_cell([r for r in sel if r["scene"] == sc]))
+            line.append(f"{sum(map(_ok, sel))}/{len(sel)}")
+            out.append(line)
+    return out
+
+
+def table2(rows: list[dict], scenes: list[str], methods: list[str], taus: list[int]) -> list[list[str]]:
+    out = [["scene", "method", "τ", "runs"] + [h for _, h in MAP_KEYS]]
+    for sc in scenes:
+        for me in methods:
+            for tau in taus:
+                sel = [r for r in rows
+                       if r["scene"] == sc and r["method"] == me and r["tau"] == tau and _ok(r)]
+                if not sel:
+                    continue
+                line = [sc, me, str(tau), str(len(sel))]
+                for k, _ in MAP_KEYS:
+                    vals = [r[k] for r in sel if r[k] is not None]
+                    line.append(f"{np.mean(vals):.2f}" if vals else "-")
+                out.append(line)
+    return out
+
+
+def markdown(table: list[list[str]]) -> str:
+    head, *body = table
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(table: list[list]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for r in table:
+        w.writerow(["" if v is None else v for v in r])
+    return buf.getvalue()
+
+
+def success_rates(rows: list[dict], methods: list[str], taus: list[int]) -> dict[str, list[float | None]]:
+    out = {}
+    for me in methods:
+        vals = []
+        for tau in taus:
+            sel = [r for r in rows if r["method"] == me and r["tau"] == tau]
+            vals.append(100.0 * sum(map(_ok, sel)) / len(sel) if sel else None)
+        out[me] = vals
+    return out
+
+
+def success_chart(path: Path, rates: dict[str, list[float | None]], taus: list[int], title: str = "") -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    k = max(len(rates), 1)
+    width = 0.8 / k
+    x = np.arange(len(taus))
+    for i, (me, vals) in enumerate(rates.items()):
+        v = [np.nan if a is None else a for a in vals]
+        bars = ax.bar(x + (i - (k - 1) / 2) * width, v, width, label=me)
+        for b, a in zip(bars, vals):
+            if a is not None:
+                ax.text(b.get_x() + b.get_width() / 2, a + 1, f"{a:.0f}", ha="center", fontsize=7)
+    ax.set_xticks(x, [f"τ = {t}" for t in taus])
+    ax.set_ylabel("success rate [%]")
+    ax.set_ylim(0, 110)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "success rate over τ")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return path
+
+
+def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods: list[str], taus: list[int],
+                  title: str = "", failed: list[dict] | None = None) -> dict[str, Path]:
+    """results.csv, table1.md/.csv, table2.md/.csv, success_rate.png, summary.md in ``bench_dir``."""
+    bench_dir = Path(bench_dir)
+    t1, t2 = table1(rows, scenes, methods, taus), table2(rows, scenes, methods, taus)
+    files = {}
+    long = [list(COLUMNS)] + [[r[c] for c in COLUMNS] for r in rows]
+    for name, text in (("results.csv", to_csv(long)), ("table1.md", markdown(t1)), ("table1.csv", to_csv(t1)),
+                       ("table2.md", markdown(t2)), ("table2.csv", to_csv(t2))):
+        atomic_write_text(bench_dir / name, text)
+        files[name] = bench_dir / name
+    rates = success_rates(rows, methods, taus)
+    files["success_rate.png"] = success_chart(bench_dir / "success_rate.png", rates, taus, title)
+    summary = [f"# Benchmark {title}", "", "## Table 1: ATE RMSE [cm] (F(n): lost track after n frames)", "",
+               markdown(t1), "## Table 2: mapping (completed runs, mean over seeds)", "", markdown(t2),
+               "![success rate](success_rate.png)", ""]
+    if failed:
+        summary += ["## Failed jobs", ""] + [f"- `{f['id']}`: {f['error']}" for f in failed] + [""]
+    atomic_write_text(bench_dir / "summary.md", "\n".join(summary))
+    files["summary.md"] = bench_dir / "summary.md"
+    return files

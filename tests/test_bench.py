@@ -1,0 +1,220 @@
+"""Benchmark sweeps: suites, job grid, local and Ray executors, resume, tables and chart.
+
+Executor tests inject fake ``synth`` / ``events`` / ``run`` commands (scripts that write the files
+those steps write) and run the real ``evennicer eval``; the end-to-end smoke test uses the real
+commands and skips until `evennicer run` exists."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from evennicer.bench import expand_jobs, load_suite, run_bench, suite_from_dict
+from evennicer.bench.tables import ate_cell, table1, table2
+from evennicer.cli.main import main as cli_main
+from evennicer.errors import ConfigError
+
+TESTS = Path(__file__).resolve().parent
+
+FAKE = r'''
+# Stands in for `evennicer synth|events|run`: writes the files those steps write. Light imports
+# for `run` (no torch), so a job costs little more than the real `evennicer eval`.
+import json, shutil, sys
+from pathlib import Path
+
+step, args = sys.argv[1], sys.argv[2:]
+if step == "synth":
+    sys.path.insert(0, {tests!r})
+    from test_eval import make_box_dataset
+    make_box_dataset(Path(args[args.index("--out") + 1]), n=int(args[args.index("--frames") + 1]))
+elif step == "events":
+    d = Path(args[0]) / "events"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "event_images.h5").write_bytes(b"")
+elif step == "run":
+    sets = dict(a.split("=", 1) for a in args if "=" in a and not a.startswith("-"))
+    if sets.get("fail") == "yes":
+        print("evennicer run: error: made to fail", file=sys.stderr)
+        sys.exit(2)
+    import numpy as np
+    import yaml
+    out, ds = Path(args[args.index("--out") + 1]), Path(sets["data.path"])
+    tau, seed = int(sets["events.rgbd_every"]), int(sets["seed"])
+    lost = sets["events.enabled"] == "false" and tau >= 3
+    gt = np.loadtxt(ds / "traj.txt").reshape(-1, 4, 4)
+    n = len(gt) // 2 if lost else len(gt)
+    est = gt[:n].copy()
+    est[1:, :3, 3] += np.random.default_rng(seed).normal(scale=0.01 * (1 + seed), size=(n - 1, 3))
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez(out / "traj.npz", timestamps=np.arange(n) / 30.0, est=est, gt=gt[:n],
+             rgbd=np.arange(n) % tau == 0, frame_ids=np.arange(n))
+    (out / "config.yaml").write_text(yaml.safe_dump({{"data": {{"dataset": "synthetic", "path": str(ds)}}}}))
+    shutil.copy(ds / "mesh.ply", out / "mesh.ply")
+    (out / "summary.json").write_text(json.dumps({{
+        "status": "lost" if lost else "completed", "frames_total": len(gt), "frames_processed": n,
+        "failed_at": n if lost else None, "seconds": 1.0, "seconds_per_frame": 0.1,
+        "method": sets["events.enabled"] == "true" and "evennicer" or "nice", "tau": tau, "device": "cpu"}}))
+    with open(out.parent / "calls.txt", "a") as fh:
+        fh.write(out.name + "\n")
+'''
+
+
+def suite_dict(**kw) -> dict:
+    d = {
+        "name": "fake",
+        "scenes": [{"name": "a", "synth": {"preset": "room0", "frames": 8, "width": 64, "height": 48}},
+                   {"name": "b", "synth": {"preset": "office0", "frames": 8, "width": 64, "height": 48}}],
+        "methods": [{"name": "nice", "config": "synthetic/tiny", "set": ["events.enabled=false"]},
+                    {"name": "evennicer", "config": "synthetic/tiny", "events": True,
+                     "set": ["events.enabled=true"]}],
+        "tau": [1, 3], "seeds": [0],
+        "eval_set": ["eval.mesh_samples=3000", "eval.depth_views=1", "eval.depth_view_size=16"],
+        "eval_args": ["--no-render"],
+    }
+    d.update(kw)
+    return d
+
+
+@pytest.fixture
+def fake_commands(tmp_path) -> dict:
+    pytest.importorskip("open3d")
+    script = tmp_path / "fake_evennicer.py"
+    script.write_text(FAKE.format(tests=str(TESTS)))
+    fake = [sys.executable, str(script)]
+    return {"synth": fake, "events": fake, "run": fake}
+
+
+# ---------------------------------------------------------------- suites
+
+def test_bundled_suites_load_and_expand(tmp_path):
+    s = load_suite("paper-synthetic")
+    jobs = expand_jobs(s, tmp_path)
+    assert len(jobs) == 8 * 3 * 2 * 3
+    assert len({j.run_dir for j in jobs}) == len(jobs)
+    assert {j.tau for j in jobs} == {1, 3, 5} and {j.method for j in jobs} == {"nice", "evennicer"}
+    j = jobs[0]
+    assert "events.rgbd_every=1" in j.overrides
+    assert f"data.path={tmp_path / 'scenes' / 'room0'}" in j.overrides
+    smoke = load_suite("smoke")
+    assert len(smoke.scenes) == 2 and all(sc.synth["width"] == 64 for sc in smoke.scenes)
+    rep = load_suite("replica")
+    with pytest.raises(ConfigError, match="--root"):
+        expand_jobs(rep, tmp_path)
+    rj = expand_jobs(rep, tmp_path, root="/data/Replica")
+    assert rj[0].config == "replica/room0" and rj[0].dataset_dir == "/data/Replica/room0"
+    assert rj[0].gt_mesh == "/data/Replica/cull_replica_mesh/room0.ply"
+
+
+@pytest.mark.parametrize("bad,match", [
+    ({"scenes": []}, "scenes"),
+    ({"tau": [0]}, "tau"),
+    ({"methods": [{"name": "x"}]}, r"methods\[0\].config"),
+    ({"scenes": [{"name": "a", "synth": {"preset": "room0"}, "path": "/x"}]}, "exactly one"),
+    ({"bogus": 1}, "bogus"),
+])
+def test_bad_suites_give_one_line_errors(bad, match):
+    with pytest.raises(ConfigError, match=match) as e:
+        suite_from_dict(suite_dict(**bad), "s.yaml")
+    assert "\n" not in str(e.value) and str(e.value).startswith("s.yaml")
+
+
+def test_cli_bad_suite_exit_2(tmp_path, capsys):
+    p = tmp_path / "s.yaml"
+    p.write_text("name: x\nscenes: [\n")
+    assert cli_main(["bench", str(p)]) == 2
+    assert cli_main(["bench", "no-such-suite"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "line" in err[0]
+
+
+# ---------------------------------------------------------------- tables
+
+def test_table_cells_mean_and_failures():
+    rows = [{"scene": "a", "method": "m", "tau": 5, "seed": s, "status": st, "failed_at": fa,
+             "ate_rmse_cm": v, "depth_l1_cm": 1.0, "accuracy_cm": 2.0, "completion_cm": 3.0,
+             "completion_ratio_pct": 90.0}
+            for s, st, fa, v in ((0, "completed", None, 2.0), (1, "completed", None, 4.0),
+                                 (2, "lost", 57, 9.0))]
+    assert ate_cell(rows) == "3.00 ± 1.00, F(57)"
+    assert ate_cell(rows[2:]) == "F(57)"
+    t1 = table1(rows, ["a"], ["m"], [5])
+    assert t1[1] == ["m", "5", "3.00 ± 1.00, F(57)", "2/3"]
+    t2 = table2(rows, ["a"], ["m"], [5])
+    assert t2[1] == ["a", "m", "5", "2", "1.00", "2.00", "3.00", "90.00"]
+
+
+# ---------------------------------------------------------------- executors
+
+def _check_outputs(out: Path, n_jobs: int):
+    for f in ("table1.md", "table1.csv", "table2.md", "table2.csv", "results.csv", "success_rate.png",
+              "summary.md", "status.json", "suite.yaml"):
+        assert (out / f).is_file(), f
+    rows = (out / "results.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + n_jobs
+    t1 = (out / "table1.md").read_text()
+    assert "F(" in t1  # nice at tau 3 is made to lose track by the fake run
+    assert (out / "runs" / "a" / "nice_tau1_seed0" / "metrics.json").is_file()
+
+
+def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, fake_commands):
+    d = suite_dict(scenes=suite_dict()["scenes"][:1])
+    d["methods"].append({"name": "broken", "config": "synthetic/tiny", "set": ["fail=yes"]})
+    suite = suite_from_dict(d, "fake.yaml")
+    out = tmp_path / "bench"
+    res = run_bench(suite, out, commands=fake_commands, jobs=2)
+    assert len(res["done"]) == 4 and res["skipped"] == []
+    assert sorted(f["id"] for f in res["failed"]) == ["a/broken/tau1/seed0", "a/broken/tau3/seed0"]
+    assert all("made to fail" in f["error"] for f in res["failed"])
+    _check_outputs(out, 4)
+    assert (out / "scenes" / "a" / "events" / "event_images.h5").is_file()
+    st = json.loads((out / "status.json").read_text())
+    assert st["a/broken/tau1/seed0"]["ok"] is False and st["a/nice/tau1/seed0"]["ok"] is True
+    assert "Failed jobs" in (out / "summary.md").read_text()
+    calls = (out / "runs" / "a" / "calls.txt").read_text().split()
+    assert len(calls) == 4
+    again = run_bench(suite, out, commands=fake_commands)
+    assert again["done"] == [] and len(again["skipped"]) == 4 and len(again["failed"]) == 2
+    assert (out / "runs" / "a" / "calls.txt").read_text().split() == calls  # nothing re-run
+    rc = cli_main(["bench", str(_write_suite(tmp_path, d)), "--out", str(out), "--quiet"])
+    assert rc == 1  # failed jobs give exit 1 (the real commands; no job left but the broken ones)
+
+
+def _write_suite(tmp_path: Path, d: dict) -> Path:
+    import yaml
+
+    p = tmp_path / "suite.yaml"
+    p.write_text(yaml.safe_dump(d))
+    return p
+
+
+def test_ray_executor_local_cluster(tmp_path, fake_commands):
+    pytest.importorskip("ray")
+    d = suite_dict(scenes=suite_dict()["scenes"][:1], methods=suite_dict()["methods"][:1])
+    suite = suite_from_dict(d, "fake.yaml")
+    out = tmp_path / "bench"
+    res = run_bench(suite, out, executor="ray", jobs=2, commands=fake_commands)
+    assert res["failed"] == [] and sorted(res["done"]) == ["a/nice/tau1/seed0", "a/nice/tau3/seed0"]
+    _check_outputs(out, 2)
+    again = run_bench(suite, out, executor="ray", jobs=2, commands=fake_commands)
+    assert len(again["skipped"]) == 2 and again["done"] == []
+
+
+# ---------------------------------------------------------------- the real thing
+
+def _real_pipeline_ready() -> bool:
+    return all(importlib.util.find_spec(f"evennicer.cli.{m}") is not None for m in ("synth", "run", "events"))
+
+
+@pytest.mark.slow
+def test_smoke_suite_end_to_end_real_run(tmp_path):
+    if not _real_pipeline_ready():
+        pytest.skip("evennicer synth/events/run not available yet")
+    out = tmp_path / "smoke"
+    rc = cli_main(["bench", "smoke", "--out", str(out), "--quiet"])
+    assert rc == 0
+    assert len((out / "results.csv").read_text().strip().splitlines()) == 1 + 4
+    assert cli_main(["bench", "smoke", "--out", str(out), "--quiet", "--json"]) == 0
