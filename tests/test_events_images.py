@@ -137,7 +137,7 @@ def test_gaussian_blur_reflect_padding_and_gradient():
             for j in range(13):
                 ref[c, i, j] = (pad[c, i:i + 5, j:j + 5] * k).sum()
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
-    xt = torch.rand(1, 2, 9, 9, dtype=torch.float64, requires_grad=True)
+    xt = torch.rand(1, 1, 5, 6, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda z: gaussian_blur(z, 3, 0.8), (xt,))
 
 

@@ -277,7 +277,7 @@ class StubScene:
 
 def test_adaptive_sampling_bounds_the_log_step():
     scene = StubScene()
-    cfg = SimulatorConfig(max_log_step=0.5, refractory=0.0)
+    cfg = SimulatorConfig(max_log_step=0.5, refractory=0.0, adaptive_quantile=1.0, max_samples=1024)
     ts = np.arange(4) / 10.0
     res = list(iter_scene_events(scene, (6, 16), ts, cfg))
     assert res[0].counts.sum() == 0 and len(res) == 4
@@ -289,6 +289,23 @@ def test_adaptive_sampling_bounds_the_log_step():
     for a, b in zip(res[1:], fine[1:]):
         # the adaptive result is close to a dense fixed up-sampling of the same motion
         assert abs(int(a.counts.sum()) - int(b.counts.sum())) <= 0.1 * b.counts.sum() + 5
+
+
+def test_adaptive_sampling_caps_samples_at_discontinuities():
+    class Step(StubScene):  # an edge that jumps across pixels: |dL| never shrinks
+        def render(self, c2w, camera, supersample=1):
+            h, w = camera
+            g = np.where(np.arange(w)[None, :] < c2w[0, 3], 0.9, 0.1) * np.ones((h, 1))
+            return np.repeat(g[..., None], 3, -1).astype(np.float32), np.ones((h, w), np.float32)
+
+    ts = np.array([0.0, 0.5])
+    res = list(iter_scene_events(Step(speed=8.0), (2, 8), ts,
+                                 SimulatorConfig(adaptive_quantile=1.0, max_samples=8)))
+    assert res[1].samples == 8
+    # with the quantile, the few edge pixels (1 of 8 columns per sample) do not force splits
+    res = list(iter_scene_events(Step(speed=8.0), (2, 8), ts,
+                                 SimulatorConfig(adaptive_quantile=0.5, max_samples=8)))
+    assert res[1].samples == 1
 
 
 def test_fixed_upsampling_renders_k_samples_per_interval():

@@ -156,6 +156,10 @@ class SimulatorConfig:
     leak_rate: float = opt(0.0, lo=0.0, doc="leak events per pixel per s")
     max_log_step: float = opt(0.5, lo=0.0, doc="adaptive sampling: max dL per sample, in units of C")
     upsample: int = opt(0, lo=0, doc="fixed sub-frames per interval; 0 = adaptive")
+    adaptive_quantile: float = opt(0.99, lo=0.0, hi=1.0,
+                                   doc="adaptive: quantile of |dL| held below max_log_step*C "
+                                       "(1 = every pixel; occlusion edges never settle)")
+    max_samples: int = opt(32, lo=1, doc="adaptive: most samples per frame interval")
     seed: int = opt(0)
 
 

@@ -34,6 +34,7 @@ leak (``leak_rate`` positive events per pixel per second: the reference drifts d
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -45,6 +46,9 @@ from ..config import SimulatorConfig
 from ..errors import DataError
 
 TOLERANCE = 1e-6  # esim.cpp's kTolerance: |L1 - L0| below this emits nothing
+
+# numba tries TBB first and warns when the installed TBB is too old; it then uses another layer
+warnings.filterwarnings("ignore", message=".*TBB threading layer.*")
 
 
 # --------------------------------------------------------------------------- events container
@@ -292,57 +296,82 @@ def _n_down(ref, L1, C):  # pragma: no cover - numba
     return k
 
 
-@nb.njit(cache=True, parallel=True)
-def _count_kernel(L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
-    n = L0.shape[0]
-    for i in nb.prange(n):
-        a = np.float64(L0[i])
-        b = np.float64(L1[i])
-        if abs(b - a) <= TOLERANCE:
-            counts[i] = 0
-        elif b > a:
-            counts[i] = _n_up(ref[i], b, cpos[i])
-        else:
-            counts[i] = _n_down(ref[i], b, cneg[i])
+@nb.njit(cache=True, inline="always")
+def _count_px(i, L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
+    a = np.float64(L0[i])
+    b = np.float64(L1[i])
+    if abs(b - a) <= TOLERANCE:
+        counts[i] = 0
+    elif b > a:
+        counts[i] = _n_up(ref[i], b, cpos[i])
+    else:
+        counts[i] = _n_down(ref[i], b, cneg[i])
 
 
-@nb.njit(cache=True, parallel=True)
-def _fill_kernel(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
-                 out_i, out_t, out_p, keep):  # pragma: no cover - numba
-    n = L0.shape[0]
+@nb.njit(cache=True, inline="always")
+def _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
+             out_i, out_t, out_p, keep):  # pragma: no cover - numba
+    start = offsets[i]
+    cnt = offsets[i + 1] - start
+    if cnt == 0:
+        return
     dt = t1 - t0
-    for i in nb.prange(n):
-        start = offsets[i]
-        cnt = offsets[i + 1] - start
-        if cnt == 0:
-            continue
-        a = np.float64(L0[i])
-        b = np.float64(L1[i])
-        r = ref[i]
-        last = last_t[i]
-        up = b > a
-        C = cpos[i] if up else cneg[i]
-        sgn = 1.0 if up else -1.0
-        inv = dt / (b - a)
-        for k in range(1, cnt + 1):
-            level = r + sgn * k * C
-            frac = (level - a) * inv
-            if frac < 0.0:
-                frac = 0.0
-            elif frac > dt:
-                frac = dt
-            t = t0 + frac
-            j = start + k - 1
-            out_i[j] = i
-            out_t[j] = t
-            out_p[j] = 1 if up else -1
-            if t - last >= refractory:
-                keep[j] = True
-                last = t
-            else:
-                keep[j] = False
-        ref[i] = r + sgn * cnt * C
-        last_t[i] = last
+    a = np.float64(L0[i])
+    b = np.float64(L1[i])
+    r = ref[i]
+    last = last_t[i]
+    up = b > a
+    C = cpos[i] if up else cneg[i]
+    sgn = 1.0 if up else -1.0
+    inv = dt / (b - a)
+    for k in range(1, cnt + 1):
+        level = r + sgn * k * C
+        frac = (level - a) * inv  # time since t0 of this crossing, linear in L
+        if frac < 0.0:
+            frac = 0.0
+        elif frac > dt:
+            frac = dt
+        t = t0 + frac
+        j = start + k - 1
+        out_i[j] = i
+        out_t[j] = t
+        out_p[j] = 1 if up else -1
+        if t - last >= refractory:
+            keep[j] = True
+            last = t
+        else:
+            keep[j] = False
+    ref[i] = r + sgn * cnt * C
+    last_t[i] = last
+
+
+@nb.njit(cache=True)
+def _count_serial(L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
+    for i in range(L0.shape[0]):
+        _count_px(i, L0, L1, ref, cpos, cneg, counts)
+
+
+@nb.njit(cache=True, parallel=True)
+def _count_parallel(L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
+    for i in nb.prange(L0.shape[0]):
+        _count_px(i, L0, L1, ref, cpos, cneg, counts)
+
+
+@nb.njit(cache=True)
+def _fill_serial(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
+                 out_i, out_t, out_p, keep):  # pragma: no cover - numba
+    for i in range(L0.shape[0]):
+        _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets, out_i, out_t, out_p, keep)
+
+
+@nb.njit(cache=True, parallel=True)
+def _fill_parallel(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
+                   out_i, out_t, out_p, keep):  # pragma: no cover - numba
+    for i in nb.prange(L0.shape[0]):
+        _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets, out_i, out_t, out_p, keep)
+
+
+PARALLEL_MIN_PIXELS = 1 << 17  # below this, thread start-up costs more than it saves
 
 
 # --------------------------------------------------------------------------- the simulator
@@ -415,7 +444,8 @@ class EventSimulator:
         b_eff = self._leak(b, t1)
         n = b.shape[0]
         counts = np.empty(n, dtype=np.int64)
-        _count_kernel(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, counts)
+        par = n >= PARALLEL_MIN_PIXELS
+        (_count_parallel if par else _count_serial)(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, counts)
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
         total = int(offsets[-1])
@@ -423,8 +453,9 @@ class EventSimulator:
         out_t = np.empty(total, dtype=np.float64)
         out_p = np.empty(total, dtype=np.int8)
         keep = np.empty(total, dtype=np.bool_)
-        _fill_kernel(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, self.last_t, self.t_prev, t1,
-                     float(self.cfg.refractory), offsets, out_i, out_t, out_p, keep)
+        fill = _fill_parallel if par else _fill_serial
+        fill(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, self.last_t, self.t_prev, t1,
+             float(self.cfg.refractory), offsets, out_i, out_t, out_p, keep)
         if not keep.all():
             out_i, out_t, out_p = out_i[keep], out_t[keep], out_p[keep]
         if self.cfg.shot_noise_rate > 0:
@@ -475,7 +506,8 @@ def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str) -> dict[str, An
         sampling = "pairs: each consecutive frame pair on its own (authors' ESIM use), closed form"
     elif source == "scene":
         sampling = (f"scene renders, fixed {cfg.upsample} samples per interval" if cfg.upsample > 0
-                    else f"scene renders, adaptive: max |dL| <= {cfg.max_log_step} C between samples")
+                    else f"scene renders, adaptive: {cfg.adaptive_quantile:g} quantile of |dL| <= "
+                         f"{cfg.max_log_step:g} C between samples, at most {cfg.max_samples} per interval")
     else:
         sampling = "frames; log intensity linear in time between frames (no extra samples needed)"
     return {"mode": mode, "sampling": sampling, "source": source, "c_pos": cfg.c_pos,
@@ -515,15 +547,16 @@ def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.nda
 
 
 def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: SimulatorConfig,
-                      mode: str = "stream", supersample: int = 1, max_depth: int = 10
-                      ) -> Iterator[IntervalResult]:
+                      mode: str = "stream", supersample: int = 1) -> Iterator[IntervalResult]:
     """Events of a synthetic scene (``Scene.render(c2w, camera, supersample=k) -> (rgb, depth)``,
     ``Scene.pose_at(t) -> (4, 4)``), rendered at the frame times and at sub-frame times.
 
     ``cfg.upsample = K > 0``: K - 1 evenly spaced sub-frames per interval. ``K = 0``: adaptive
-    bisection: an interval is split while some pixel's |dL| between its ends exceeds
-    ``cfg.max_log_step * min(C)``, at most ``max_depth`` times (2**max_depth samples). Pairs mode
-    renders only the frames."""
+    bisection: a span is halved while the ``cfg.adaptive_quantile`` quantile of |dL| between its
+    ends exceeds ``cfg.max_log_step * min(C)``, up to ``cfg.max_samples`` samples per interval
+    (rounded down to a power of two). A quantile below 1 is needed in practice: at an occlusion
+    edge the rendered intensity jumps, so its |dL| never shrinks however fine the sampling; those
+    pixels get their events at linearly interpolated times. Pairs mode renders only the frames."""
     ts = np.asarray(timestamps, dtype=np.float64)
 
     def render_L(t: float) -> np.ndarray:
@@ -535,6 +568,8 @@ def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: Simu
                                                              supersample=supersample)[0], ts, cfg, "pairs")
         return
     thr = cfg.max_log_step * min(cfg.c_pos, cfg.c_neg)
+    max_depth = int(np.floor(np.log2(max(1, cfg.max_samples))))
+    q = float(cfg.adaptive_quantile)
     L_prev = render_L(ts[0])
     h, w = L_prev.shape
     sim = EventSimulator(cfg, h, w)
@@ -547,7 +582,7 @@ def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: Simu
             samples = [(ta + (tb - ta) * k / cfg.upsample, None) for k in range(1, cfg.upsample)]
             samples.append((tb, L_end))
         else:
-            samples = list(_bisect(render_L, ta, L_prev, tb, L_end, thr, max_depth))
+            samples = list(_bisect(render_L, ta, L_prev, tb, L_end, thr, max_depth, q))
         parts = []
         for t, L in samples:
             if L is None:
@@ -558,13 +593,22 @@ def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: Simu
         yield IntervalResult(i, ev, ev.counts(), len(samples))
 
 
-def _bisect(render_L, ta, La, tb, Lb, thr, depth) -> Iterator[tuple[float, np.ndarray]]:
-    """Samples in (ta, tb], in time order, until max |dL| <= thr between neighbours."""
-    if depth > 0 and thr > 0 and float(np.max(np.abs(Lb.astype(np.float64) - La))) > thr:
+def _step_size(La: np.ndarray, Lb: np.ndarray, q: float) -> float:
+    d = np.abs(Lb.astype(np.float64) - La).ravel()
+    if q >= 1.0:
+        return float(d.max())
+    k = min(d.size - 1, int(np.ceil(q * d.size)) - 1)
+    return float(np.partition(d, max(k, 0))[max(k, 0)])
+
+
+def _bisect(render_L, ta, La, tb, Lb, thr, depth, q) -> Iterator[tuple[float, np.ndarray]]:
+    """Samples in (ta, tb], in time order, until the q-quantile of |dL| <= thr between
+    neighbours or ``depth`` halvings are used up."""
+    if depth > 0 and thr > 0 and _step_size(La, Lb, q) > thr:
         tm = 0.5 * (ta + tb)
         Lm = render_L(tm)
-        yield from _bisect(render_L, ta, La, tm, Lm, thr, depth - 1)
-        yield from _bisect(render_L, tm, Lm, tb, Lb, thr, depth - 1)
+        yield from _bisect(render_L, ta, La, tm, Lm, thr, depth - 1, q)
+        yield from _bisect(render_L, tm, Lm, tb, Lb, thr, depth - 1, q)
     else:
         yield tb, Lb
 

@@ -1,0 +1,110 @@
+"""``evennicer events`` on a tiny Replica-layout folder and on a real synthetic scene."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from evennicer.cli.main import main
+from evennicer.events.images import integrate
+from evennicer.events.io import EventImages, list_event_pngs, read_event_png, read_events
+from evennicer.events.simulator import log_intensity, pair_counts
+
+
+def replica_folder(root: Path, n=6, h=48, w=64) -> list[np.ndarray]:
+    """A moving sinusoid written as Replica-layout JPEG frames (+ depth and traj.txt)."""
+    res = root / "results"
+    res.mkdir(parents=True)
+    frames = []
+    for i in range(n):
+        u = np.arange(w)[None, :] - 2.0 * i
+        g = 0.5 + 0.4 * np.sin(u / 4.0) * np.cos(np.arange(h)[:, None] / 9.0)
+        rgb = np.round(np.repeat(g[..., None], 3, -1) * 255).astype(np.uint8)
+        cv2.imwrite(str(res / f"frame{i:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(res / f"depth{i:06d}.png"), np.full((h, w), 6553, np.uint16))
+        frames.append(rgb)
+    np.savetxt(root / "traj.txt", np.tile(np.eye(4).ravel(), (n, 1)))
+    return frames
+
+
+def test_events_cli_stream_writes_h5_images_preview(tmp_path, capsys):
+    frames = replica_folder(tmp_path / "seq")
+    rc = main(["events", str(tmp_path / "seq"), "--json", "--set", "simulator.refractory=0"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    out = tmp_path / "seq" / "events"
+    assert res["frames"] == 6 and res["source"] == "frames" and res["events"] > 100
+    for name in ("events.h5", "event_images.h5", "preview.png"):
+        assert (out / name).is_file()
+    assert cv2.imread(str(out / "preview.png")) is not None
+    ev = read_events(out / "events.h5")
+    imgs = EventImages(out / "event_images.h5")
+    assert len(ev) == res["events"] and len(imgs) == 6
+    assert imgs[0].sum() == 0 and "linear" in imgs.attrs["sampling"]
+    ts = imgs.timestamps
+    for i in range(1, 6):
+        c = imgs[i]
+        # raw events (us timestamps) integrate to the stored image, up to events within 1 us of
+        # the interval's ends (the microsecond rounding of the HDF5 can move them across)
+        got = integrate(ev.x, ev.y, ev.t, ev.p, ts[i - 1], ts[i], 48, 64, right=True)
+        near = int(((np.abs(ev.t - ts[i - 1]) < 1e-6) | (np.abs(ev.t - ts[i]) < 1e-6)).sum())
+        assert np.abs(got - c).sum() <= near
+        # one interval of a monotone-in-time pixel: counts are the closed form
+        d = log_intensity(frames[i]).astype(np.float64) - log_intensity(frames[i - 1])
+        assert abs(int(c.sum()) - int(np.floor(np.abs(d) / 0.1).sum())) <= 0.2 * c.sum() + 10
+    # exists -> exit 2 without --force
+    assert main(["events", str(tmp_path / "seq"), "--quiet"]) == 2
+    assert "exist" in capsys.readouterr().err
+    assert main(["events", str(tmp_path / "seq"), "--quiet", "--force"]) == 0
+
+
+def test_events_cli_pairs_and_pngs(tmp_path, capsys):
+    frames = replica_folder(tmp_path / "seq", n=4)
+    out = tmp_path / "ev"
+    rc = main(["events", str(tmp_path / "seq"), "--mode", "pairs", "--png", "--out", str(out), "--quiet",
+               "--set", "simulator.c_pos=0.2"])
+    assert rc == 0
+    assert not (out / "events.h5").exists()
+    imgs = EventImages(out / "event_images.h5")
+    assert imgs.attrs["mode"] == "pairs" and imgs.attrs["c_pos"] == 0.2
+    pngs = list_event_pngs(out / "png")
+    assert [p.name for p in pngs] == [f"seq_frame{i:06d}_{i + 1:06d}.png" for i in range(3)]
+    for i in range(1, 4):
+        expect = pair_counts(frames[i - 1], frames[i], c_pos=0.2, c_neg=0.1)
+        np.testing.assert_array_equal(imgs[i], expect)
+        np.testing.assert_array_equal(read_event_png(pngs[i - 1]), np.minimum(expect, 255))
+
+
+def test_events_cli_bad_dataset(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["events", str(tmp_path / "empty")]) == 2
+    assert "not a dataset folder" in capsys.readouterr().err
+
+
+def test_events_cli_on_generated_synthetic_scene(tmp_path, capsys):
+    synth = pytest.importorskip("evennicer.data.synth")
+    if not hasattr(synth, "generate"):
+        pytest.skip("synthetic generator not available")
+    root = synth.generate(synth.BARE, tmp_path / "scene", frames=8, width=64, height=48, progress=False,
+                          supersample=1)
+    rc = main(["events", str(root), "--json", "--upsample", "3"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["source"] == "scene" and res["samples"] == 1 + 7 * 3
+    out = root / "events"
+    imgs = EventImages(out / "event_images.h5")
+    assert len(imgs) == 8 and (imgs.height, imgs.width) == (48, 64)
+    assert sum(int(imgs[i].sum()) for i in range(8)) == res["events"] > 0
+    assert (out / "preview.png").is_file() and (out / "events.h5").is_file()
+    # the SLAM reader gets the events through attach_events
+    from evennicer.config import CameraConfig, DataConfig
+    from evennicer.data import SyntheticDataset
+    from evennicer.events.io import attach_events
+
+    ds = attach_events(SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(root))))
+    f = ds[3]
+    np.testing.assert_array_equal(f.events, imgs[3])
