@@ -1,0 +1,58 @@
+"""Checkpoints of a SLAM run (``RUN/ckpt/ckpt_NNNNNN.pt``), written atomically.
+
+A checkpoint holds everything a resumed run needs to continue *bit-identically* on the same
+machine: the scene model's ``state_dict`` (grids, decoders), the keyframes (images, depths,
+poses), the trajectory so far, the position in the frame schedule, every generator state
+(tracker, mapper, extra terms), the lost-tracking counter, the mapper's call count (it decides
+when online decoders freeze) and the run time so far. No optimiser state: the tracker and the
+mapper create a fresh Adam per frame / per call.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..errors import RunError
+from ..runs import atomic_path
+
+PATTERN = re.compile(r"^ckpt_(\d{6,})\.pt$")
+KEEP = 2
+
+
+def ckpt_path(folder: str | Path, step: int) -> Path:
+    return Path(folder) / f"ckpt_{step:06d}.pt"
+
+
+def save_checkpoint(folder: str | Path, step: int, state: dict[str, Any], keep: int = KEEP) -> Path:
+    """Write ``state`` as checkpoint number ``step`` (frames processed) and keep the newest ``keep``."""
+    path = ckpt_path(folder, step)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+    for old in list_checkpoints(folder)[:-keep]:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def list_checkpoints(folder: str | Path) -> list[Path]:
+    """Checkpoint files in ``folder``, oldest first."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := PATTERN.match(p.name))]
+    return [p for _, p in sorted(found)]
+
+
+def load_latest(folder: str | Path) -> dict[str, Any]:
+    """The newest checkpoint's state. Raises RunError when there is none or it is unreadable."""
+    ckpts = list_checkpoints(folder)
+    if not ckpts:
+        raise RunError(f"{folder}: no checkpoint to resume from (expected ckpt_NNNNNN.pt)")
+    path = ckpts[-1]
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling problem is a bad file
+        raise RunError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from None

@@ -1,0 +1,63 @@
+"""RGB-D losses of the tracker and the mapper (reference §6.3, §10.4).
+
+Both are *sums* over rays, as in NICE-SLAM, so their scale depends on the pixel count (Adam is
+nearly invariant to it). Pure functions of tensors; no model, no config objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class LossOut:
+    """loss: scalar; depth_residual: median |D - D_hat| over the rays used (m, float, detached);
+    n_used: number of rays that entered the loss."""
+
+    loss: torch.Tensor
+    depth_residual: float
+    n_used: int
+
+
+def tracking_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Tensor,
+                  rgb: torch.Tensor, depth_var: torch.Tensor, w_color: float,
+                  handle_dynamic: bool = True) -> LossOut:
+    """NICE-SLAM tracking loss.
+
+    gt_depth (N,), gt_rgb (N, 3), depth (N,), rgb (N, 3), depth_var (N,) (detached here).
+    r = |D - D_hat| / sqrt(var + 1e-10); rays with D > 0 are used, and with ``handle_dynamic``
+    only those with r < 10 * median(r) (the median over rays with D > 0; the original takes it
+    over all rays including D = 0, which only matters when depth holes exist).
+    L = sum r + w_color * sum |c - c_hat| over the used rays.
+    """
+    var = depth_var.detach()
+    err = (gt_depth - depth).abs()
+    r = err / torch.sqrt(var + 1e-10)
+    valid = gt_depth > 0
+    mask = valid
+    if handle_dynamic and bool(valid.any()):
+        med = r.detach()[valid].median()
+        mask = valid & (r.detach() < 10 * med)
+    n = int(mask.sum())
+    if n == 0:
+        nan = torch.full((), float("nan"), dtype=depth.dtype, device=depth.device)
+        return LossOut(nan + 0 * depth.sum(), float("nan"), 0)
+    loss = r[mask].sum()
+    if w_color > 0:
+        loss = loss + w_color * (gt_rgb - rgb).abs()[mask].sum()
+    resid = float(err.detach()[mask].median())
+    return LossOut(loss, resid, n)
+
+
+def mapping_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Tensor,
+                 rgb: torch.Tensor, w_color: float, use_color: bool) -> torch.Tensor:
+    """NICE-SLAM mapping loss: sum over D > 0 of |D - D_hat|, plus in the colour stage
+    ``w_color`` * sum over all rays and channels of |c - c_hat| (zero-depth rays included, as
+    in the original). gt_depth (N,), gt_rgb (N, 3), depth (N,), rgb (N, 3) -> scalar."""
+    valid = gt_depth > 0
+    loss = (gt_depth - depth).abs()[valid].sum()
+    if use_color and w_color > 0:
+        loss = loss + w_color * (gt_rgb - rgb).abs().sum()
+    return loss

@@ -1,0 +1,458 @@
+"""The SLAM system: a deterministic sequential scheduler with the τ schedule (reference §12.3, §7).
+
+For every processed frame t (in order)::
+
+    track(t) with the latest map          # frame 0: the GT pose (identity when unknown)
+    if t is a mapping frame: map(t)       # frame 0 first, with iters_first and lr_first_factor
+    keyframe(t) when due                  # frame 0 and every keyframe_every frames
+    checkpoint every output.ckpt_every processed frames
+    ...
+    final colour refinement (mapping.color_refine) around the last mapped frame, RGB-D only
+
+This is exactly the original's ``strict`` synchronisation without processes.
+
+τ schedule (``events.rgbd_every`` = τ, one key; 1 = plain NICE-SLAM): the dataset is wrapped in
+:class:`evennicer.data.SparseRGBD`, so RGB-D exists only on frames t % τ == 0. Mapping frames are
+the RGB-D frames with t % mapping.every_frame == 0, and the mapper reads RGB-D only through
+``SparseRGBD.rgbd`` (which raises with ``strict=True`` on a hidden frame). The final refinement
+uses the last *mapped* frame, not the sequence's last frame (fixes reference §14 item 20).
+Without the event loss, τ > 1 gives NICE-SLAM at frame gap τ (§7.5), ``events.baseline``:
+
+* ``subsample``: only frames 0, τ, 2τ, ... are processed (and mapped), the constant-speed guess
+  spans τ frames; the trajectory holds those frames only;
+* ``extrapolate``: every frame is processed; event-only frames take the constant-speed
+  extrapolation of the two previous estimates.
+
+Extra tracking terms (the EvenNICER event loss)
+-----------------------------------------------
+:func:`build_extra_terms` ``(cfg, model, dataset, device) -> list`` returns ``[]`` when
+``events.enabled`` is false; otherwise it calls ``evennicer.slam.event_loss.build_terms`` with the
+same arguments (``evennicer.slam.event_loss.build_event_terms``; the events layer attaches
+``dataset.event_source`` first). Each term follows the protocol in :mod:`evennicer.slam.tracker`
+(``begin_frame``, ``loss``, optional ``end_frame``, ``state_dict``/``load_state_dict``,
+``select_by_term``). Optional term hooks read here: ``iterations(rgbd, default_iters)`` and
+``learning_rate(rgbd, default_lr)`` (per-frame overrides, e.g. on event-only frames; without
+them ``events.event_only_iters`` / ``events.event_only_lr`` apply on frames without RGB-D), a
+``best_pose`` attribute (``pre_step`` / ``post_step``, overriding ``tracking.best_pose``), and
+``begin_frame(..., n_iters=N)`` receives the frame's iteration count when it accepts it.
+
+Lost tracking (no ground truth used): see :class:`evennicer.slam.tracker.LostDetector`. The run
+stops, ``summary.json`` gets ``status: lost`` and ``failed_at`` = n, the number of frames
+processed (F(n)), and every output is still written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..config import Config
+from ..config.loader import dump_yaml
+from ..data import SparseRGBD
+from ..errors import ConfigError
+from ..geometry import const_speed_guess
+from ..runs import RunDir, atomic_path
+from .checkpoint import load_latest, save_checkpoint
+from .keyframes import Keyframe, keyframe_due
+from .mapper import Mapper, init_online_geometry
+from .tracker import LostDetector, ReferenceFrame, Tracker
+
+
+def build_extra_terms(cfg: Config, model, dataset, device: torch.device) -> list:
+    """The extra tracking loss terms: [] for NICE-SLAM, the event loss for EvenNICER."""
+    if not cfg.events.enabled:
+        return []
+    try:
+        from . import event_loss
+    except ImportError as e:
+        raise ConfigError(f"events.enabled: the event loss is not available ({e})") from None
+    build = getattr(event_loss, "build_event_terms", None) or getattr(event_loss, "build_terms", None)
+    if build is None:
+        raise ConfigError("events.enabled: evennicer.slam.event_loss has no build_event_terms()")
+    return list(build(cfg, model, dataset, device))
+
+
+def method_name(cfg: Config) -> str:
+    return "evennicer" if cfg.events.enabled else "nice"
+
+
+def frame_schedule(n: int, cfg: Config) -> list[int]:
+    """Frame indices processed, in order."""
+    tau = cfg.events.rgbd_every
+    if tau > 1 and not cfg.events.enabled and cfg.events.baseline == "subsample":
+        return list(range(0, n, tau))
+    return list(range(n))
+
+
+def is_mapping_frame(t: int, cfg: Config, first: bool) -> bool:
+    """Whether processed frame ``t`` is mapped (it must be an RGB-D frame)."""
+    tau = cfg.events.rgbd_every
+    if t % tau != 0:
+        return False
+    if first:
+        return True
+    if tau > 1 and not cfg.events.enabled and cfg.events.baseline == "subsample":
+        return True  # the sub-sampled stream maps every input frame (reference §7.5 a)
+    return t % cfg.mapping.every_frame == 0
+
+
+def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> np.ndarray:
+    """grid.bound, else the synthetic dataset's bound, else estimated from the first RGB-D
+    frames (with their GT poses when known; frame 0's pose defines the world frame)."""
+    from .model.grids import estimate_bound, scene_bound
+
+    raw = cfg.grid.bound
+    if raw is None:
+        raw = getattr(base_dataset, "bound", None)
+    if raw is None:
+        depths, poses = [], []
+        for t in range(0, len(ds), ds.tau):
+            if len(depths) >= cfg.grid.bound_frames:
+                break
+            f = ds.rgbd(t)
+            pose = f.c2w if f.c2w is not None else (np.eye(4) if t == 0 else None)
+            if pose is None:
+                break
+            depths.append(f.depth)
+            poses.append(pose)
+        raw = estimate_bound(depths, poses, ds.camera, cfg.grid.bound_margin)
+    return scene_bound(cfg.grid, raw).double().numpy()
+
+
+@dataclass
+class RunState:
+    """Mutable state of a run (everything a checkpoint needs besides the modules)."""
+
+    step: int = 0                                  # position in the frame schedule
+    frame_ids: list[int] = field(default_factory=list)
+    est: list[np.ndarray] = field(default_factory=list)
+    gt: list[np.ndarray | None] = field(default_factory=list)
+    rgbd: list[bool] = field(default_factory=list)
+    keyframes: list[Keyframe] = field(default_factory=list)
+    ref: tuple[int, np.ndarray] | None = None      # (index, est c2w) of the latest RGB-D frame
+    last_mapped: int | None = None
+    status: str = "running"
+    failed_at: int | None = None
+    fail_reason: str = ""
+    seconds: float = 0.0
+    refined: bool = False
+
+
+class SLAM:
+    """A run of NICE-SLAM / EvenNICER-SLAM over ``dataset`` (any reader)."""
+
+    def __init__(self, cfg: Config, dataset, device: torch.device, run_dir: RunDir | None = None,
+                 strict_rgbd: bool = False, extra_terms_factory: Callable | None = None):
+        from .model import SceneModel
+
+        self.cfg = cfg
+        self.base = dataset
+        self.ds = SparseRGBD(dataset, cfg.events.rgbd_every, strict=strict_rgbd)
+        self.device = device
+        self.run_dir = run_dir
+        self.camera = dataset.camera
+        self.bound = resolve_bound(cfg, dataset, self.ds)
+        self.model = make_model(SceneModel, cfg, self.bound, device)
+        if cfg.decoders.geometry == "online":
+            init_online_geometry(self.model)
+        self.tracker = Tracker(cfg.tracking, cfg.rendering, self.camera, device, cfg.seed)
+        self.mapper = Mapper(cfg.mapping, cfg.decoders, cfg.rendering, self.camera, device, cfg.seed)
+        self.lost = LostDetector(cfg.tracking)
+        factory = extra_terms_factory or build_extra_terms
+        self.terms = factory(cfg, self.model, self.ds, device)
+        self.schedule = frame_schedule(len(self.ds), cfg)
+        self.state = RunState()
+        self.last_loss = float("nan")
+        self._ref_img: tuple | None = None
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        s = self.state
+        return {
+            "version": 1,
+            "config": dump_yaml(self.cfg),
+            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},
+            "run": dataclasses.asdict(dataclasses.replace(s, keyframes=[])),
+            "keyframes": [dataclasses.asdict(k) for k in s.keyframes],
+            "tracker": self.tracker.state_dict(),
+            "mapper": self.mapper.state_dict(),
+            "lost": self.lost.state_dict(),
+            "terms": [t.state_dict() if hasattr(t, "state_dict") else None for t in self.terms],
+        }
+
+    def load_state_dict(self, ck: dict) -> None:
+        self.model.load_state_dict(ck["model"])
+        run = dict(ck["run"])
+        run["keyframes"] = [Keyframe(**k) for k in ck["keyframes"]]
+        if run.get("ref") is not None:
+            run["ref"] = tuple(run["ref"])
+        self.state = RunState(**run)
+        self.tracker.load_state_dict(ck["tracker"])
+        self.mapper.load_state_dict(ck["mapper"])
+        self.lost.load_state_dict(ck["lost"])
+        for t, st in zip(self.terms, ck.get("terms", [])):
+            if st is not None and hasattr(t, "load_state_dict"):
+                t.load_state_dict(st)
+
+    def checkpoint(self) -> None:
+        if self.run_dir is None:
+            return
+        save_checkpoint(self.run_dir.path("ckpt"), len(self.state.frame_ids), self.state_dict())
+        self.run_dir.log(f"checkpoint after {len(self.state.frame_ids)} frames "
+                         f"(frame {self.state.frame_ids[-1] if self.state.frame_ids else -1})")
+
+    def resume(self) -> None:
+        assert self.run_dir is not None
+        ck = load_latest(self.run_dir.path("ckpt"))
+        if ck.get("config") != dump_yaml(self.cfg):
+            self.run_dir.log("warning: resuming with a config that differs from the checkpoint's")
+        self.load_state_dict(ck)
+        self.run_dir.log(f"resume after {len(self.state.frame_ids)} frames")
+
+    # ------------------------------------------------------------------ one frame
+    def _term_attr(self, name: str, default):
+        for t in self.terms:
+            v = getattr(t, name, None)
+            if v is None:  # EventTerm keeps its resolved settings in .s
+                v = getattr(getattr(t, "s", None), name, None)
+            if v is not None:
+                return v
+        return default
+
+    def _reference(self) -> ReferenceFrame:
+        """The latest RGB-D frame (images kept in memory; re-read after a resume)."""
+        s = self.state
+        if s.ref is None:
+            return ReferenceFrame(-1, None, None, np.eye(4))
+        t_ref = int(s.ref[0])
+        if self._ref_img is None or self._ref_img[0] != t_ref:
+            f = self.ds.rgbd(t_ref)
+            self._ref_img = (t_ref, f.rgb, f.depth)
+        return ReferenceFrame(t_ref, self._ref_img[1], self._ref_img[2], s.ref[1])
+
+    def _frame_iters_lr(self, rgbd: bool) -> tuple[int, float]:
+        cfg = self.cfg
+        iters, lr = cfg.tracking.iters, cfg.tracking.lr
+        if not rgbd:
+            if cfg.events.event_only_iters is not None:
+                iters = cfg.events.event_only_iters
+            if cfg.events.event_only_lr is not None:
+                lr = cfg.events.event_only_lr
+        for term in self.terms:
+            if hasattr(term, "iterations"):
+                iters = int(term.iterations(rgbd, iters))
+            if hasattr(term, "learning_rate"):
+                lr = float(term.learning_rate(rgbd, lr))
+        return iters, lr
+
+    def _initial_guess(self) -> np.ndarray:
+        s = self.state
+        prev = s.est[-1]
+        prev2 = s.est[-2] if len(s.est) >= 2 else None
+        if not self.cfg.tracking.const_speed:
+            prev2 = None
+        return const_speed_guess(prev, prev2)
+
+    def process(self, t: int) -> bool:
+        """Track (and map) frame t. Returns False when tracking is lost (the run stops)."""
+        cfg = self.cfg
+        s = self.state
+        first = not s.frame_ids
+        frame = self.ds[t]
+        rgbd = self.ds.is_rgbd(t)
+        gt = frame.c2w
+        if first or cfg.tracking.gt_camera:
+            c2w = np.array(gt if gt is not None else np.eye(4), dtype=np.float64)
+            self.last_loss = float("nan")
+        else:
+            init = self._initial_guess()
+            ref = self._reference()
+            iters, lr = self._frame_iters_lr(rgbd)
+            for term in self.terms:
+                try:
+                    term.begin_frame(frame, init, ref, rgbd, n_iters=iters)
+                except TypeError:
+                    term.begin_frame(frame, init, ref, rgbd)
+            best_pose = self._term_attr("best_pose", None)
+            if best_pose is not None and best_pose != self.tracker.cfg.best_pose:
+                self.tracker.cfg = dataclasses.replace(cfg.tracking, best_pose=best_pose)
+            res = self.tracker.track(self.model, frame.rgb if rgbd else None,
+                                     frame.depth if rgbd else None, init, self.terms,
+                                     iters=iters, lr=lr)
+            self.last_loss = res.loss
+            reason = self.lost.check(res, s.est[-1], rgbd)
+            if reason is not None:
+                s.status = "lost"
+                s.failed_at = len(s.frame_ids)
+                s.fail_reason = f"frame {t}: {reason}"
+                if self.run_dir is not None:
+                    self.run_dir.log(f"lost tracking at frame {t} after {len(s.frame_ids)} frames: "
+                                     f"{reason}")
+                return False
+            c2w = res.c2w
+        if is_mapping_frame(t, cfg, first):
+            f = self.ds.rgbd(t)
+            c2w = self.mapper.map_frame(self.model, f.rgb, f.depth, c2w, s.keyframes, first=first)
+            s.last_mapped = t
+            if keyframe_due(t, s.keyframes, cfg.mapping.keyframe_every):
+                s.keyframes.append(Keyframe(t, f.rgb, f.depth, np.array(c2w), gt))
+        if rgbd:
+            s.ref = (t, np.array(c2w))
+            self._ref_img = (t, frame.rgb, frame.depth)
+        for term in self.terms:
+            if hasattr(term, "end_frame"):
+                term.end_frame(frame, c2w)
+        s.frame_ids.append(t)
+        s.est.append(np.array(c2w, dtype=np.float64))
+        s.gt.append(None if gt is None else np.array(gt, dtype=np.float64))
+        s.rgbd.append(bool(rgbd))
+        return True
+
+    def refine(self) -> None:
+        s = self.state
+        if not self.cfg.mapping.color_refine or s.last_mapped is None or s.refined:
+            return
+        t = s.last_mapped
+        f = self.ds.rgbd(t)
+        k = s.frame_ids.index(t)
+        s.est[k] = self.mapper.refine(self.model, f.rgb, f.depth, s.est[k], s.keyframes)
+        s.refined = True
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, progress: bool = False, stop_after: int | None = None) -> dict:
+        """Process the remaining schedule. ``stop_after``: stop (as if killed) once that many
+        frames are processed, after the checkpoint due there (tests of --resume)."""
+        cfg = self.cfg
+        s = self.state
+        t0 = time.perf_counter() - s.seconds
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(self.schedule), initial=s.step, unit="frame", dynamic_ncols=True)
+        try:
+            while s.step < len(self.schedule) and s.status == "running":
+                t = self.schedule[s.step]
+                ok = self.process(t)
+                s.step += 1
+                s.seconds = time.perf_counter() - t0
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{self.last_loss:.3g}", map=f"{self.mapper.last_loss:.3g}")
+                if not ok:
+                    break
+                n = len(s.frame_ids)
+                if n % cfg.output.ckpt_every == 0:
+                    self.checkpoint()
+                if stop_after is not None and n >= stop_after and s.step < len(self.schedule):
+                    return {"status": "stopped", "frames_processed": n}
+        finally:
+            if bar is not None:
+                bar.close()
+        if s.status == "running":
+            self.refine()
+            s.status = "completed"
+        s.seconds = time.perf_counter() - t0
+        self.checkpoint()
+        return self.summary()
+
+    # ------------------------------------------------------------------ outputs
+    def summary(self) -> dict:
+        s = self.state
+        n = len(s.frame_ids)
+        return {
+            "status": s.status,
+            "frames_total": len(self.schedule),
+            "frames_processed": n,
+            "failed_at": s.failed_at,
+            "fail_reason": s.fail_reason or None,
+            "seconds": round(s.seconds, 3),
+            "seconds_per_frame": round(s.seconds / max(n, 1), 4),
+            "method": method_name(self.cfg),
+            "tau": self.cfg.events.rgbd_every,
+            "baseline": None if self.cfg.events.enabled or self.cfg.events.rgbd_every == 1
+            else self.cfg.events.baseline,
+            "device": str(self.device),
+            "keyframes": len(s.keyframes),
+            "mapping_calls": self.mapper.calls,
+        }
+
+    def trajectory(self) -> dict[str, np.ndarray]:
+        s = self.state
+        ids = np.asarray(s.frame_ids, dtype=np.int64)
+        out = {
+            "timestamps": np.asarray(self.ds.timestamps, dtype=np.float64)[ids] if len(ids)
+            else np.zeros(0),
+            "est": np.asarray(s.est, dtype=np.float64).reshape(-1, 4, 4),
+            "rgbd": np.asarray(s.rgbd, dtype=bool),
+            "frame_ids": ids,
+        }
+        if s.gt and all(g is not None for g in s.gt):
+            out["gt"] = np.asarray(s.gt, dtype=np.float64).reshape(-1, 4, 4)
+        return out
+
+    def write_outputs(self, mesh: bool = True) -> dict:
+        """traj_est.txt, traj_gt.txt, traj.npz, mesh.ply, summary.json (all atomic)."""
+        from ..data.io import write_tum_trajectory
+
+        rd = self.run_dir
+        assert rd is not None
+        tr = self.trajectory()
+        write_tum_trajectory(rd.path("traj_est.txt"), tr["timestamps"], tr["est"])
+        if "gt" in tr:
+            write_tum_trajectory(rd.path("traj_gt.txt"), tr["timestamps"], tr["gt"])
+        with atomic_path(rd.path("traj.npz")) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **tr)
+        summary = self.summary()
+        if mesh and self.cfg.output.mesh:
+            try:
+                self.write_mesh(rd.path("mesh.ply"))
+                summary["mesh"] = "mesh.ply"
+            except Exception as e:  # noqa: BLE001 - a failed mesh must not lose the trajectory
+                rd.log(f"mesh extraction failed: {type(e).__name__}: {e}")
+                summary["mesh"] = None
+        rd.write_json("summary.json", summary)
+        rd.log(f"end: {summary['status']}, {summary['frames_processed']}/{summary['frames_total']} "
+               f"frames, {summary['seconds']:.1f} s")
+        return summary
+
+    def write_mesh(self, path: Path) -> None:
+        from .mesher import extract_mesh, write_ply
+
+        s = self.state
+        # culled by the frustums of every processed frame's estimated pose (the original's
+        # eval_rec mesh); frames without RGB-D count too, they were looked at
+        mesh = extract_mesh(self.model, self.bound, self.cfg.output.mesh_resolution,
+                            poses=s.est, camera=self.camera)
+        write_ply(mesh, path)
+
+
+def make_model(cls, cfg: Config, bound: np.ndarray, device: torch.device):
+    """Build the scene model (the constructor of ``slam.model.SceneModel``)."""
+    b = torch.as_tensor(bound, dtype=torch.float32)
+    return cls(cfg.grid, cfg.decoders, b, device, seed=int(cfg.seed))
+
+
+def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume: bool = False,
+             progress: bool = False, strict_rgbd: bool = False, stop_after: int | None = None,
+             extra_terms_factory: Callable | None = None) -> dict:
+    """Run (or resume) and write the run directory. Returns summary.json's content."""
+    slam = SLAM(cfg, dataset, device, run_dir, strict_rgbd=strict_rgbd,
+                extra_terms_factory=extra_terms_factory)
+    if resume:
+        slam.resume()
+    else:
+        run_dir.write_text("config.yaml", dump_yaml(cfg))
+        run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
+                    f"{len(slam.schedule)} frames, device {device}")
+    summary = slam.run(progress=progress, stop_after=stop_after)
+    if summary.get("status") == "stopped":
+        return summary
+    return slam.write_outputs()

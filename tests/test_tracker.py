@@ -1,0 +1,163 @@
+import numpy as np
+import pytest
+import torch
+
+import slam_toy
+from evennicer.config import load_config
+from evennicer.slam.losses import tracking_loss
+from evennicer.slam.tracker import LostDetector, PoseParam, Tracker, TrackResult, sample_pixels
+
+CPU = torch.device("cpu")
+
+
+def cfg_for(*extra):
+    return load_config(None, ["rendering.n_samples=16", "rendering.n_surface=8",
+                              "tracking.ignore_edge_w=4", "tracking.ignore_edge_h=4", *extra])
+
+
+class QuadraticTerm:
+    """A toy extra term: |t - target|^2 on the translation; records every pose it is given."""
+
+    def __init__(self, target):
+        self.target = torch.tensor(target, dtype=torch.float32)
+        self.seen = []
+
+    def begin_frame(self, frame, init_c2w, ref, rgbd):
+        pass
+
+    def loss(self, c2w, iteration):
+        val = ((c2w[:3, 3] - self.target) ** 2).sum()
+        self.seen.append((c2w[:3, 3].detach().clone().numpy(), float(val.detach())))
+        return val
+
+
+def test_pose_param_starts_at_init_both_parametrizations():
+    init = slam_toy.trajectory(5)[4]
+    for kind in ("quat", "se3"):
+        p = PoseParam(init, kind, CPU)
+        np.testing.assert_allclose(p.matrix(p.snapshot()), init, atol=1e-6)
+
+
+def test_sample_pixels_respect_the_edge_margin():
+    g = torch.Generator().manual_seed(0)
+    u, v = sample_pixels(48, 64, 5000, 10, 12, g)
+    assert int(u.min()) >= 12 and int(u.max()) < 64 - 12
+    assert int(v.min()) >= 10 and int(v.max()) < 48 - 10
+    g2 = torch.Generator().manual_seed(0)
+    u2, _ = sample_pixels(48, 64, 5000, 10, 12, g2)
+    assert torch.equal(u, u2)  # seeded
+
+
+@pytest.mark.parametrize("mode", ["pre_step", "post_step"])
+def test_best_pose_selection_on_a_toy_loss(mode):
+    cfg = cfg_for(f"tracking.best_pose={mode}", "tracking.const_speed=false")
+    tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
+    init = np.eye(4)
+    init[:3, 3] = [0.004, 0.0, 0.0]
+    term = QuadraticTerm([0.0, 0.0, 0.0])
+    # a large lr makes Adam overshoot and oscillate, so "best" matters
+    res = tr.track(None, None, None, init, [term], iters=6, lr=0.003)
+    ts = np.array([s[0] for s in term.seen])
+    ls = np.array([s[1] for s in term.seen])
+    if mode == "pre_step":
+        # 6 pre-step evaluations + 1 after the last step; the kept pose is the argmin of all
+        assert len(ls) == 7
+        k = int(np.argmin(ls))
+        np.testing.assert_allclose(res.c2w[:3, 3], ts[k], atol=1e-7)
+        assert res.loss == pytest.approx(ls[k], rel=1e-5)
+    else:
+        # the original: loss of the pre-step tensor, tensor kept after its step (off-by-one)
+        assert len(ls) == 6
+        k = int(np.argmin(ls))
+        assert k < 5, "the toy must make the post-step tensor differ from the best one"
+        np.testing.assert_allclose(res.c2w[:3, 3], ts[k + 1], atol=1e-7)
+        assert ls[k + 1] > ls[k]
+
+
+def test_event_only_frame_without_terms_returns_the_guess():
+    cfg = cfg_for()
+    tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
+    init = slam_toy.trajectory(3)[2]
+    res = tr.track(None, None, None, init, [])
+    np.testing.assert_array_equal(res.c2w, init)
+    assert res.ok and res.iters == 0
+
+
+def test_non_finite_loss_is_reported_not_raised():
+    class NaNTerm(QuadraticTerm):
+        def loss(self, c2w, iteration):
+            return super().loss(c2w, iteration) * float("nan")
+
+    cfg = cfg_for()
+    tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
+    res = tr.track(None, None, None, np.eye(4), [NaNTerm([0, 0, 0])], iters=3)
+    assert not res.ok and "non-finite" in res.reason
+
+
+def test_lost_detector_nan_jump_and_depth_residual():
+    cfg = cfg_for("tracking.lost_max_jump=0.2", "tracking.lost_depth_residual=0.1",
+                  "tracking.lost_patience=2")
+    det = LostDetector(cfg.tracking)
+    prev = np.eye(4)
+    good = TrackResult(np.eye(4), 1.0, 0.01, 100)
+    assert det.check(good, prev, True) is None
+    nan_pose = np.eye(4)
+    nan_pose[0, 3] = np.nan
+    assert "non-finite" in det.check(TrackResult(nan_pose, 1.0, 0.01, 100), prev, True)
+    jump = np.eye(4)
+    jump[:3, 3] = [0.3, 0, 0]
+    assert "jump" in det.check(TrackResult(jump, 1.0, 0.01, 100), prev, True)
+    bad = TrackResult(np.eye(4), 1.0, 0.5, 100)
+    assert det.check(bad, prev, True) is None  # 1st bad RGB-D frame
+    assert det.check(bad, prev, False) is None  # event-only frames do not count
+    assert "residual" in det.check(bad, prev, True)  # 2nd consecutive
+    det2 = LostDetector(cfg.tracking)
+    assert det2.check(bad, prev, True) is None
+    assert det2.check(good, prev, True) is None  # a good frame resets the count
+    assert det2.check(bad, prev, True) is None
+
+
+def test_tracking_loss_masks_outliers_and_holes():
+    gd = torch.tensor([1.0, 1.0, 1.0, 0.0, 1.0])
+    d = torch.tensor([1.01, 0.99, 1.0, 0.5, 5.0])  # ray 4 is an outlier, ray 3 a hole
+    var = torch.full((5,), 1e-4)
+    rgb = torch.zeros(5, 3)
+    out = tracking_loss(gd, rgb, d, rgb, var, 0.5, handle_dynamic=True)
+    assert out.n_used == 3
+    assert float(out.loss) == pytest.approx((0.01 + 0.01 + 0.0) / 0.01, rel=1e-4)
+
+
+@pytest.mark.parametrize("kind", ["quat", "se3"])
+def test_rgbd_tracking_of_a_perturbed_pose_decreases_the_error(kind):
+    """Real tracker + renderer against the exact toy scene (no learned map). Outlier masking
+    is off: at a pose a few cm off, the 10x-median rule drops the rays that disagree most, so the
+    masked loss of the initial guess can be the smallest and "best pose" would keep it."""
+    torch.manual_seed(0)
+    cfg = cfg_for(f"tracking.parametrization={kind}", "tracking.pixels=150",
+                  "tracking.handle_dynamic=false")
+    model = slam_toy.AnalyticScene()
+    ds = slam_toy.ToyDataset(3)
+    f = ds[1]
+    init = f.c2w.copy()
+    init[:3, 3] += [0.025, -0.015, 0.015]
+    tr = Tracker(cfg.tracking, cfg.rendering, ds.camera, CPU, seed=1)
+    res = tr.track(model, f.rgb, f.depth, init, iters=15, lr=0.003)
+    before = np.linalg.norm(init[:3, 3] - f.c2w[:3, 3])
+    after = np.linalg.norm(res.c2w[:3, 3] - f.c2w[:3, 3])
+    assert res.ok and np.isfinite(res.loss)
+    assert after < 0.75 * before
+
+
+def test_tracker_leaves_no_grad_on_model_parameters():
+    from evennicer.slam.model import SceneModel
+    from evennicer.slam.model.grids import scene_bound
+
+    cfg = cfg_for("tracking.pixels=50")
+    ds = slam_toy.ToyDataset(2)
+    model = SceneModel(cfg.grid, cfg.decoders, scene_bound(cfg.grid, ds.bound), CPU)
+    f = ds[1]
+    tr = Tracker(cfg.tracking, cfg.rendering, ds.camera, CPU)
+    res = tr.track(model, f.rgb, f.depth, f.c2w, iters=2)
+    assert res.iters == 2
+    assert all(p.grad is None for p in model.parameters())
+    assert all(p.requires_grad for p in model.parameters())  # flags restored
