@@ -190,11 +190,13 @@ def test_save_and_load_roundtrip_keeps_out_scale(tmp_path):
     net.out_scale = 44.4
     p = tmp_path / "w.pt"
     save_weights(p, net, {"scale": 0.15})
-    m = load_unet(p, scale=0.15).eval()
+    m = load_unet(p).eval()
     x = torch.rand(1, 3, 27, 48), torch.rand(1, 3, 27, 48)
     assert torch.allclose(m(*x), net(*x))
-    m2 = load_unet(p, scale=0.3)  # twice the scale: a quarter of the area per output pixel
-    assert math.isclose(m2.out_scale, 44.4 / 4, rel_tol=1e-6)
+    m2 = load_unet(p, area_factor=1.0).eval()  # per-pixel (NEAREST) GT: density units
+    assert m2.out_scale == 1.0 and torch.allclose(m2(*x) * 44.4, net(*x), rtol=1e-5, atol=1e-5)
+    g = build_generator(EventsConfig(generator="unet", weights=str(p), unet_base=8, scale=0.3), "cpu")
+    assert math.isclose(g.out_scale, 1 / 0.09, rel_tol=1e-6)  # a quarter of the area at 2x scale
     with pytest.raises(DataError, match="expected base 16"):
         load_unet(p, base=16)
 
@@ -255,6 +257,10 @@ def test_analytic_equals_per_pair_simulator_before_flooring():
 def test_build_generator_analytic_and_errors(tmp_path):
     gen = build_generator(EventsConfig(generator="analytic", contrast=0.2), "cpu")
     assert isinstance(gen, AnalyticEventGenerator) and gen.contrast == 0.2
+    assert math.isclose(gen.gain, 1 / 0.15 ** 2, rel_tol=1e-6)  # area-summed GT at scale 0.15
+    g1 = build_generator(EventsConfig(generator="analytic"), "cpu", area_factor=1.0)
+    x = torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 8)
+    assert torch.allclose(gen(*x) * 0.2, g1(*x) * 0.1 * gen.gain, rtol=1e-5)
     with pytest.raises(ConfigError, match="no bundled Event-Net"):
         build_generator(EventsConfig(generator="unet", unet_base=7), "cpu")
     with pytest.raises(DataError, match="missing"):

@@ -56,24 +56,29 @@ class AnalyticEventGenerator(nn.Module):
 
     ``dL = ln(gray(cur) + eps) - ln(gray(ref) + eps)``; ``[neg, pos] = [relu(-dL), relu(dL)] / C``.
 
-    For one frame pair this is the per-pair ESIM count before flooring. Inputs are clamped to
+    For one frame pair this is the per-pair ESIM count before flooring. ``gain`` multiplies the
+    counts: 1 for per-pixel counts (GT point-sampled with NEAREST, or full resolution); the area
+    factor ``(H W) / (h w)`` (about 1/s^2) when the GT is area-summed to the low resolution, since
+    each low-resolution pixel then holds the events of that many full-resolution pixels (see
+    :func:`build_generator`). Inputs are clamped to
     [0, 1] straight-through (:func:`clamp_unit_st`): renders can leave [0, 1], the forward value
     matches what a camera would record, and the gradient still flows. ``relu`` has zero gradient
     where the change has the other sign; the other channel carries it, so ``cur`` always gets a
     gradient where the prediction is non-zero. No parameters.
     """
 
-    def __init__(self, contrast: float = 0.1, eps: float = 1e-3):
+    def __init__(self, contrast: float = 0.1, eps: float = 1e-3, gain: float = 1.0):
         super().__init__()
         if contrast <= 0:
             raise ValueError(f"contrast must be > 0, got {contrast}")
         self.contrast = float(contrast)
         self.eps = float(eps)
+        self.gain = float(gain)
 
     def forward(self, ref: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
         """``ref, cur (B, 3, h, w)`` -> ``(B, 2, h, w)`` [negative, positive] (float counts)."""
         d = log_gray(cur, self.eps) - log_gray(ref, self.eps)
-        return torch.cat([torch.relu(-d), torch.relu(d)], dim=1) / self.contrast
+        return torch.cat([torch.relu(-d), torch.relu(d)], dim=1) * (self.gain / self.contrast)
 
 
 # --------------------------------------------------------------------------- weights files
@@ -110,14 +115,14 @@ def read_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
 
 
 def load_unet(path: str | Path, base: int | None = None, heads: int | None = None,
-              scale: float | None = None) -> EventUNet:
+              area_factor: float | None = None) -> EventUNet:
     """Build an :class:`EventUNet` of the file's architecture and load it (strictly).
     ``base``/``heads``, when given, must match the file, else :class:`DataError`.
 
-    ``out_scale`` comes from the file's meta (1 for a bare state dict). When ``scale`` (the
-    event scale it will run at) differs from the training scale, the output is rescaled by the
-    ratio of the area factors, ``(train_scale / scale)^2``: our networks regress counts per
-    full-resolution pixel, so the summed counts grow with the low-resolution pixel's area.
+    ``out_scale`` (the multiplier of the network output): ``area_factor`` when given, else the
+    file's meta value (our files: the area factor of the training scale; a bare state dict: 1).
+    Our networks regress counts per full-resolution pixel, so the same weights serve area-summed
+    GT at any scale (``area_factor`` = (H W)/(h w)) and per-pixel GT (``area_factor`` = 1).
     """
     sd, meta = read_weights(path)
     fb, fh = infer_architecture(sd, str(path))
@@ -127,11 +132,7 @@ def load_unet(path: str | Path, base: int | None = None, heads: int | None = Non
                         f"{eb} with {eh} head(s)")
     model = EventUNet(base=fb, heads=fh)
     load_authors_state_dict(model, sd, source=str(path))
-    out_scale = float(meta.get("out_scale", 1.0))
-    train_scale = meta.get("scale")
-    if scale is not None and train_scale is not None and 0 < scale < 1 and 0 < float(train_scale) < 1:
-        out_scale *= (float(train_scale) / float(scale)) ** 2
-    model.out_scale = out_scale
+    model.out_scale = float(area_factor if area_factor is not None else meta.get("out_scale", 1.0))
     return model
 
 
@@ -146,27 +147,48 @@ def save_weights(path: str | Path, model: EventUNet, meta: dict | None = None) -
         torch.save(obj, tmp)
 
 
-def build_generator(cfg: EventsConfig, device: torch.device | str = "cpu") -> nn.Module:
+def default_area_factor(scale: float) -> float:
+    """Full-resolution pixels per event-scale pixel, ``1 / s^2`` (1 at full resolution)."""
+    return 1.0 if scale >= 1.0 or scale <= 0 else 1.0 / (scale * scale)
+
+
+def build_generator(cfg: EventsConfig, device: torch.device | str = "cpu", *,
+                    area_factor: float | None = None) -> nn.Module:
     """The tracker's event generator: ``cfg.generator`` = ``analytic`` or ``unet``.
 
     For ``unet``, ``cfg.weights`` (a path) or, when None, the bundled file for
     ``(cfg.unet_base, cfg.unet_heads)``. Parameters are frozen (``requires_grad_(False)``) and
     the module is in eval mode; gradients still flow to the input ``cur``.
+
+    ``area_factor``: what one predicted count stands for. None = the GT events are area-summed
+    to ``cfg.scale`` (our default and paper modes), so predictions are multiplied by
+    ``1 / scale^2``; pass 1.0 when the GT is point-sampled (NEAREST, the original's faithful
+    mode). A bare (authors') U-Net state dict always gets 1.0 unless given.
     """
+    af = default_area_factor(cfg.scale) if area_factor is None else float(area_factor)
     if cfg.generator == "analytic":
-        gen: nn.Module = AnalyticEventGenerator(contrast=cfg.contrast)
+        gen: nn.Module = AnalyticEventGenerator(contrast=cfg.contrast, gain=af)
     elif cfg.generator == "unet":
         if cfg.weights:
-            gen = load_unet(cfg.weights, base=cfg.unet_base, heads=cfg.unet_heads, scale=cfg.scale)
+            gen = load_unet(cfg.weights, base=cfg.unet_base, heads=cfg.unet_heads,
+                            area_factor=_unet_factor(cfg.weights, area_factor, af))
         else:
             path = bundled_weights(cfg.unet_base, cfg.unet_heads)
             if not path.is_file():
                 have = ", ".join(p.name for p in available_bundled()) or "none"
                 raise ConfigError(f"events.weights: no bundled Event-Net for unet_base={cfg.unet_base}, "
                                   f"unet_heads={cfg.unet_heads} (bundled: {have}); give a weights file")
-            gen = load_unet(path, base=cfg.unet_base, heads=cfg.unet_heads, scale=cfg.scale)
+            gen = load_unet(path, base=cfg.unet_base, heads=cfg.unet_heads, area_factor=af)
     else:  # the config loader already checks choices
         raise ConfigError(f"events.generator: expected analytic or unet, got {cfg.generator!r}")
     gen = gen.to(device).eval()
     gen.requires_grad_(False)
     return gen
+
+
+def _unet_factor(path: str, given: float | None, default: float) -> float | None:
+    """Our files get the area factor; a bare (authors') state dict keeps 1 unless one is given."""
+    if given is not None:
+        return given
+    _, meta = read_weights(path)
+    return default if "out_scale" in meta else None

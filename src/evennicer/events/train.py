@@ -97,16 +97,14 @@ def load_interval_events(root: Path, frames: np.ndarray) -> tuple[np.ndarray, st
     n, h, w = frames.shape[:3]
     path = root / EVENT_IMAGES
     if path.is_file():
-        from .io import read_event_images
+        from .io import EventImages
 
-        ev = np.asarray(read_event_images(path), dtype=np.int32)
-        if ev.ndim != 4 or ev.shape[1:] != (2, h, w):
-            raise DataError(f"{path}: event images are {ev.shape}, expected (N, 2, {h}, {w})")
-        if ev.shape[0] == n - 1:
-            ev = np.concatenate([np.zeros((1, 2, h, w), np.int32), ev])
-        if ev.shape[0] != n:
-            raise DataError(f"{path}: {ev.shape[0]} event images for {n} frames")
-        return ev, "h5"
+        ei = EventImages(path)  # counts[i] = events in (t[i-1], t[i]], counts[0] = 0
+        if (ei.height, ei.width) != (h, w):
+            raise DataError(f"{path}: event images are {ei.width}x{ei.height}, frames are {w}x{h}")
+        if len(ei) != n:
+            raise DataError(f"{path}: {len(ei)} event images for {n} frames")
+        return np.stack([ei[i] for i in range(n)]).astype(np.int32), "h5"
     from .simulator import log_intensity, pair_counts
 
     ev = np.zeros((n, 2, h, w), np.int32)
@@ -121,13 +119,13 @@ def load_interval_events(root: Path, frames: np.ndarray) -> tuple[np.ndarray, st
 def _down_mean(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
     from .images import area_mean
 
-    return area_mean(x, hw)
+    return area_mean(x, *hw)
 
 
 def _down_sum(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
     from .images import area_sum
 
-    return area_sum(x, hw)
+    return area_sum(x, *hw)
 
 
 def _point_sample(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
@@ -300,10 +298,11 @@ def loss_terms(model: EventUNet, ref: torch.Tensor, cur: torch.Tensor, tgt: torc
 @torch.no_grad()
 def evaluate(model: EventUNet, scenes: list[SceneTensors], rows: torch.Tensor, batch: int = 64
              ) -> dict[str, float]:
-    """MSE (counts) of the U-Net, "predict zero" and the analytic model on fixed pairs."""
+    """MSE (counts) of the U-Net, "predict zero" and the analytic model (gain = the area
+    factor, as :func:`build_generator` makes it for area-summed GT) on fixed pairs."""
     was = model.training
     model.eval()
-    ana = AnalyticEventGenerator()
+    ana = AnalyticEventGenerator(gain=float(model.out_scale))
     tot = {"unet": 0.0, "zero": 0.0, "analytic": 0.0}
     n = 0
     dev = next(model.parameters()).device
