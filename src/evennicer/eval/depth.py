@@ -94,13 +94,14 @@ class MeshCaster:
 def sample_views(full_gt: MeshCaster, face_seen: np.ndarray, box_min: np.ndarray, box_max: np.ndarray,
                  up: np.ndarray, n_views: int, cam: PinholeCamera, rng: np.random.Generator, *,
                  horizontal_scale: float = 0.7, vertical_scale: float = 0.3, up_shift: float = 0.4,
-                 unseen_max: float = 0.01, max_tries: int = 20, far: float = 20.0
-                 ) -> tuple[list[np.ndarray], int]:
+                 unseen_max: float = 0.01, max_tries: int = 20, far: float = 20.0,
+                 check_size: int = 48) -> tuple[list[np.ndarray], int]:
     """Up to ``n_views`` c2w (4, 4) accepted views and the number of draws made.
 
     ``full_gt`` is the whole (subdivided) GT mesh and ``face_seen`` (F,) marks its faces some GT
     camera saw; a view whose pixels hit unseen faces in more than ``unseen_max`` of the image is
-    redrawn, at most ``max_tries * n_views`` draws in all."""
+    redrawn, at most ``max_tries * n_views`` draws in all. The check casts a coarser image of
+    ``check_size`` px per side (same field of view), which is what makes many draws affordable."""
     box_min, box_max = np.asarray(box_min, float), np.asarray(box_max, float)
     centre = (box_min + box_max) / 2
     ext = box_max - box_min
@@ -112,13 +113,14 @@ def sample_views(full_gt: MeshCaster, face_seen: np.ndarray, box_min: np.ndarray
     views: list[np.ndarray] = []
     draws = 0
     unseen = ~np.asarray(face_seen, bool)
+    check_cam = cam.scaled(min(check_size, cam.height), min(check_size, cam.width))
     while len(views) < n_views and draws < max_tries * max(n_views, 1):
         draws += 1
         eye = rng.uniform(lo, hi)
         target = rng.uniform(-10000.0, 10000.0, size=3)
         c2w = look_at(eye, target, up)
         if unseen.any():
-            _, ids = full_gt.render(c2w, cam, far)
+            _, ids = full_gt.render(c2w, check_cam, far)
             hit = ids >= 0
             bad = np.zeros_like(hit)
             bad[hit] = unseen[ids[hit]]

@@ -130,31 +130,44 @@ def _gt_mesh_path(ds, gt_mesh: str | Path | None) -> Path | None:
     return None
 
 
-def slam_renderer(run: RunData, device: str = "cpu") -> tuple[Renderer | None, str]:
-    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why)."""
+def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
+    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why).
+
+    Imports the SLAM layer only here (eval must not need it at import time)."""
+    if run.config is None:
+        return None, "no config.yaml in the run directory"
+    if not (run.root / "ckpt").is_dir():
+        return None, "no ckpt/ folder in the run directory"
     try:
-        from ..slam import checkpoint as ckpt_mod
-        from ..slam import render as render_mod
-    except Exception as e:  # the SLAM layer may not be installed/complete
-        return None, f"SLAM renderer unavailable ({type(e).__name__}: {e})"
-    loader = getattr(ckpt_mod, "load_model", None)
-    if loader is None or run.config is None:
-        return None, "no checkpoint loader (slam.checkpoint.load_model) or no config.yaml"
+        import torch
+
+        from ..data import SparseRGBD
+        from ..device import select_device
+        from ..slam.checkpoint import load_latest
+        from ..slam.mapper import init_online_geometry
+        from ..slam.model import SceneModel
+        from ..slam.render import render_image
+        from ..slam.system import make_model, resolve_bound
+    except ImportError as e:  # the SLAM layer is optional for eval
+        return None, f"SLAM renderer unavailable ({e})"
+    cfg = run.config
     try:
-        model = loader(run.root, run.config, device)
+        ck = load_latest(run.root / "ckpt")
+        device = select_device(cfg.device)
+        bound = resolve_bound(cfg, ds, SparseRGBD(ds, cfg.events.rgbd_every))
+        model = make_model(SceneModel, cfg, bound, device)
+        if cfg.decoders.geometry == "online":
+            init_online_geometry(model)
+        model.load_state_dict(ck["model"])
     except EvennicerError as e:
         return None, f"cannot load the checkpoint ({e})"
-    except FileNotFoundError as e:
-        return None, f"no checkpoint ({e})"
-    import torch
-
-    rcfg = run.config.rendering
+    except (KeyError, RuntimeError) as e:
+        return None, f"checkpoint does not match the config ({type(e).__name__}: {str(e)[:200]})"
 
     def render(c2w: np.ndarray, camera: PinholeCamera) -> np.ndarray:
         with torch.no_grad():
-            out = render_mod.render_image(model, camera, torch.as_tensor(c2w, dtype=torch.float32), rcfg)
-        rgb = out.rgb if hasattr(out, "rgb") else out[1]
-        return rgb.reshape(camera.height, camera.width, 3).detach().cpu().float().numpy()
+            out = render_image(model, camera, np.asarray(c2w, np.float32), cfg.rendering)
+        return out.rgb.reshape(camera.height, camera.width, 3).detach().cpu().float().numpy()
 
     return render, ""
 
@@ -224,8 +237,7 @@ def _render_section(run: RunData, ds, ecfg: EvalConfig, renderer: Renderer | Non
     if ds is None:
         return {"skipped": "no GT dataset for images"}, []
     if renderer is None:
-        device = run.config.device if run.config is not None else "cpu"
-        renderer, why = slam_renderer(run, "cpu" if device == "auto" else device)
+        renderer, why = slam_renderer(run, ds)
         if renderer is None:
             notes.append(f"PSNR/SSIM skipped: {why}")
             return {"skipped": why}, []
