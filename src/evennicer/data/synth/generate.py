@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -36,6 +37,7 @@ GENERATOR_VERSION = "1"
 FPS = 30.0
 DEPTH_SCALE = 6553.5
 REPLICA_W, REPLICA_FX = 1200, 600.0
+RENDER_THREADS = 2
 
 
 def default_camera(width: int = 320, height: int = 180) -> PinholeCamera:
@@ -144,12 +146,25 @@ def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, prog
     poses = scene.pose_at(ts)
     res = root / "results"
     res.mkdir()
-    for i in tqdm(range(len(ts)), desc=f"synth {preset}", unit="frame", disable=not progress):
-        rgb, depth = scene.render(poses[i], cam, supersample=supersample)
-        bgr = cv2.cvtColor(np.round(rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
-        if not cv2.imwrite(str(res / f"frame{i:06d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]):
-            raise DataError(f"{res}: cannot write JPEG")
-        write_depth_png(res / f"depth{i:06d}.png", depth, DEPTH_SCALE)
+
+    def render(i: int):
+        return scene.render(poses[i], cam, supersample=supersample)
+
+    # two frames in flight: NumPy and Open3D release the GIL, so rendering overlaps the writing
+    with ThreadPoolExecutor(max_workers=RENDER_THREADS) as pool:
+        pending = {}
+        bar = tqdm(range(len(ts)), desc=f"synth {preset}", unit="frame", disable=not progress)
+        for i in bar:
+            for j in range(i, min(i + RENDER_THREADS + 1, len(ts))):
+                if j not in pending:
+                    pending[j] = pool.submit(render, j)
+            rgb, depth = pending.pop(i).result()
+            bgr = cv2.cvtColor(np.round(rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+            if not cv2.imwrite(str(res / f"frame{i:06d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]):
+                raise DataError(f"{res}: cannot write JPEG")
+            write_depth_png(res / f"depth{i:06d}.png", depth, DEPTH_SCALE)
+        for f in pending.values():
+            f.cancel()
     write_replica_traj(root / "traj.txt", poses)
     scene.write_mesh(root / "mesh.ply")
     cam_yaml = {
@@ -250,7 +265,17 @@ def write_preview(scene: Scene, poses: np.ndarray, path: Path, n: int = 4) -> No
     ax.plot(xy[:, 0], xy[:, 1], "-", color="tab:blue", lw=1.5, label="camera")
     step = max(1, len(poses) // 25)
     f = poses[::step, :3, 2]
-    ax.quiver(xy[::step, 0], xy[::step, 1], f[:, 0], f[:, 1], color="tab:red", scale=25, width=0.003)
+    ax.quiver(
+        xy[::step, 0],
+        xy[::step, 1],
+        f[:, 0],
+        f[:, 1],
+        color="tab:red",
+        angles="xy",
+        scale_units="xy",
+        scale=3.0,
+        width=0.003,
+    )
     ax.plot(xy[idx, 0], xy[idx, 1], "o", color="tab:orange", label="shown frames")
     ax.set_aspect("equal")
     ax.set_xlim(-W / 2 - 0.2, W / 2 + 0.2)

@@ -17,6 +17,7 @@ when k is even. Ray directions have camera-frame z = 1, so the hit parameter is 
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +31,9 @@ from .textures import albedo
 MESH_EDGE = 0.08  # metres, grid edge of planar faces in the ground-truth mesh
 RAYCAST_EDGE = 1e3  # planar faces are not subdivided in the ray-casting mesh
 _LIGHTS = np.array([[0.35, 0.55, 0.76], [-0.62, -0.25, 0.35], [0.2, -0.3, -0.93]])
-_LIGHTS /= np.linalg.norm(_LIGHTS, axis=1, keepdims=True)
-_LIGHT_W = np.array([0.36, 0.16, 0.22])  # key light from above, fill, bounce from the floor
-_AMBIENT = 0.52
+_LIGHTS = (_LIGHTS / np.linalg.norm(_LIGHTS, axis=1, keepdims=True)).astype(np.float32)
+_LIGHT_W = np.array([0.36, 0.16, 0.22], dtype=np.float32)  # key light from above, fill, floor bounce
+_AMBIENT = np.float32(0.52)
 _S_AX = np.array([1, 0, 0])
 _T_AX = np.array([2, 2, 1])
 
@@ -57,7 +58,7 @@ def _face_coords(
     """Surface coordinates s, t (M,) in metres and the local normal (M, 3) of local points p (M, 3)
     on a primitive of ``kind``; ``part`` (M,) from :mod:`.shapes`."""
     m = len(p)
-    n = np.zeros((m, 3))
+    n = np.zeros((m, 3), dtype=p.dtype)
     rows = np.arange(m)
     if kind in ("box", "room"):
         axis = part.astype(np.int64) // 2
@@ -119,7 +120,7 @@ class Scene:
         self.camera = camera
         self.timestamps = None if timestamps is None else np.asarray(timestamps, dtype=np.float64)
         self._build()
-        self._dir_cache: dict = {}
+        self._tls = threading.local()  # per-thread ray directions and ray buffers (render is thread-safe)
         self._mesh = None
 
     # ------------------------------------------------------------------ construction
@@ -150,8 +151,10 @@ class Scene:
         self._rot = [yaw_matrix(p.get("yaw", 0.0)) for p in self._prims]
         self._ctr = [np.asarray(p["center"], dtype=np.float64) for p in self._prims]
         axes = np.repeat(np.eye(3), 2, axis=0) * np.tile([-1.0, 1.0], 3)[:, None]  # part -> normal
+        self._ctr32 = [c.astype(np.float32) for c in self._ctr]
         self._face_shade = [
-            shading((-axes if p["kind"] == "room" else axes) @ R.T) for p, R in zip(self._prims, self._rot)
+            shading(((-axes if p["kind"] == "room" else axes) @ R.T).astype(np.float32))
+            for p, R in zip(self._prims, self._rot)
         ]
         for i, prim in enumerate(self._prims):
             self._first_slot.append(len(self._slots))
@@ -202,15 +205,15 @@ class Scene:
         )
 
     def surface_colour(self, points: np.ndarray, tri_ids: np.ndarray) -> np.ndarray:
-        """Shaded colour (N, 3) float64 of world points (N, 3) lying on ray-casting triangles
+        """Shaded colour (N, 3) float32 of world points (N, 3) lying on ray-casting triangles
         ``tri_ids`` (N,) (as returned by :meth:`cast`)."""
         tri_ids = np.asarray(tri_ids, dtype=np.int64)
         return self._colour(points, self.tri_slot[tri_ids], self.tri_part[tri_ids])
 
     def _colour(self, points: np.ndarray, slot: np.ndarray, part: np.ndarray) -> np.ndarray:
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         n = len(points)
-        out = np.empty((n, 3))
+        out = np.empty((n, 3), dtype=np.float32)
         if n == 0:
             return out
         order = np.argsort(slot.astype(np.int32), kind="stable")  # radix sort: groups by slot
@@ -218,12 +221,12 @@ class Scene:
         ends = np.cumsum(counts)
         ps = points[order]
         parts = part[order]
-        cs = np.empty((n, 3))
+        cs = np.empty((n, 3), dtype=np.float32)
         for k in np.nonzero(counts)[0]:
             sl = slice(ends[k] - counts[k], ends[k])
             pi, tex = self._slots[k]
             prim = self._prims[pi]
-            R, c = self._rot[pi], self._ctr[pi]
+            R, c = self._rot[pi], self._ctr32[pi]
             loc = ps[sl] - c
             if prim.get("yaw", 0.0) != 0.0:
                 loc = rotate(loc, R.T)
@@ -246,7 +249,10 @@ class Scene:
     # ------------------------------------------------------------------ rendering
     def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool, np.ndarray]:
         key = (cam, k)
-        hit = self._dir_cache.get(key)
+        cache = getattr(self._tls, "cache", None)
+        if cache is None:
+            cache = self._tls.cache = {}
+        hit = cache.get(key)
         if hit is not None:
             return hit
         off = (np.arange(k) + 0.5) / k - 0.5
@@ -267,9 +273,9 @@ class Scene:
         d = np.stack([(uu - cam.cx) / cam.fx, (vv - cam.cy) / cam.fy, np.ones_like(uu)], 1)
         d = np.ascontiguousarray(d, dtype=np.float32)
         out = (d, extra_centre, np.empty((len(d), 6), dtype=np.float32))
-        if len(self._dir_cache) > 8:
-            self._dir_cache.clear()
-        self._dir_cache[key] = out
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = out
         return out
 
     def cast(
@@ -281,7 +287,14 @@ class Scene:
         c2w = np.asarray(c2w, dtype=np.float64)
         if buf is None:
             buf = np.empty((len(dirs_cam), 6), dtype=np.float32)
-        rotate(dirs_cam, c2w[:3, :3].astype(np.float32), out=buf[:, 3:])
+        cols = dirs_cam.T  # (3, N) views; columns of buf written one by one (no BLAS, no temporaries)
+        R = c2w[:3, :3].astype(np.float32)
+        tmp = np.empty(len(dirs_cam), dtype=np.float32)
+        for i in range(3):
+            np.multiply(cols[0], R[i, 0], out=tmp)
+            tmp += cols[1] * R[i, 1]
+            tmp += cols[2] * R[i, 2]
+            buf[:, 3 + i] = tmp
         buf[:, :3] = c2w[:3, 3].astype(np.float32)
         ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf))
         t = ans["t_hit"].numpy()
@@ -315,13 +328,13 @@ class Scene:
         ts, ids_s = t[:n_sub], ids[:n_sub]
         o = c2w[:3, 3]
         if ids_s.min() >= 0:  # the usual case in a closed room
-            col = self.surface_colour(o + ts[:, None].astype(np.float64) * d_w[:n_sub], ids_s)
+            col = self.surface_colour(o.astype(np.float32) + ts[:, None] * d_w[:n_sub], ids_s)
         else:
             ok = ids_s >= 0
-            col = np.zeros((n_sub, 3), dtype=np.float64)
+            col = np.zeros((n_sub, 3), dtype=np.float32)
             if ok.any():
                 col[ok] = self.surface_colour(
-                    o + ts[ok, None].astype(np.float64) * d_w[:n_sub][ok], ids_s[ok]
+                    o.astype(np.float32) + ts[ok, None] * d_w[:n_sub][ok], ids_s[ok]
                 )
         rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
         return rgb, depth

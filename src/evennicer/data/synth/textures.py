@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 _TABLE_N = 256
-_TABLE = np.random.default_rng(20231212).random((_TABLE_N, _TABLE_N)).astype(np.float64)
+_TABLE = np.random.default_rng(20231212).random((_TABLE_N, _TABLE_N)).astype(np.float32)
 
 
 _FLAT = _TABLE.ravel()
@@ -75,8 +75,8 @@ def fbm(x: np.ndarray, y: np.ndarray, octaves: int = 3) -> np.ndarray:
 
 
 def _mix(c1, c2, w: np.ndarray) -> np.ndarray:
-    c1 = np.asarray(c1, dtype=np.float64)
-    c2 = np.asarray(c2, dtype=np.float64)
+    c1 = np.asarray(c1, dtype=np.float32)
+    c2 = np.asarray(c2, dtype=np.float32)
     return c1[None, :] + (c2 - c1)[None, :] * w[:, None]
 
 
@@ -84,15 +84,15 @@ def albedo(tex: dict, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Colour (M, 3) float64 in [0, 1] of texture ``tex`` at surface coordinates s, t (M,)."""
     kind = tex["type"]
     ox, oy = _offset(tex.get("seed", 0))
-    s = np.asarray(s, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
+    s = np.asarray(s, dtype=np.float32)
+    t = np.asarray(t, dtype=np.float32)
     if kind == "plain":
         sc = tex.get("scale", 0.6)
         w = fbm(s / sc + ox, t / sc + oy, 2) - 0.5
-        out = np.asarray(tex["c"], np.float64)[None, :] * (1.0 + tex.get("amp", 0.08) * w[:, None])
+        out = np.asarray(tex["c"], np.float32)[None, :] * (1.0 + tex.get("amp", 0.08) * w[:, None])
     elif kind == "noise":
         sc = tex.get("scale", 0.25)
-        w = fbm(s / sc + ox, t / sc + oy, tex.get("octaves", 4))
+        w = fbm(s / sc + ox, t / sc + oy, tex.get("octaves", 3))
         k = tex.get("contrast", 2.5)
         w = np.clip((w - 0.5) * k + 0.5, 0.0, 1.0)
         out = _mix(tex["c1"], tex["c2"], w)
@@ -109,7 +109,7 @@ def albedo(tex: dict, s: np.ndarray, t: np.ndarray) -> np.ndarray:
         out = _mix(tex["c1"], tex["c2"], w)
     elif kind == "checker":
         sz = tex.get("size", 0.2)
-        w = ((np.floor(s / sz) + np.floor(t / sz)) % 2).astype(np.float64)
+        w = ((np.floor(s / sz) + np.floor(t / sz)) % 2).astype(np.float32)
         out = _mix(tex["c1"], tex["c2"], w)
         out *= (0.93 + 0.14 * fbm(s * 4 + ox, t * 4 + oy, 2))[:, None]
     elif kind == "speckle":
@@ -118,7 +118,7 @@ def albedo(tex: dict, s: np.ndarray, t: np.ndarray) -> np.ndarray:
         out = _mix(tex["c1"], tex["c2"], base)
         dots = value_noise(s / tex.get("dot", 0.03) + ox * 3, t / tex.get("dot", 0.03) + oy * 3)
         m = dots > tex.get("threshold", 0.82)
-        out[m] = np.asarray(tex["c3"], np.float64)
+        out[m] = np.asarray(tex["c3"], np.float32)
     elif kind == "poster":
         out = _poster(tex, s, t, ox, oy)
     else:
@@ -155,14 +155,14 @@ def _tiles(tex: dict, s, t, ox, oy) -> np.ndarray:
     j = np.floor(t / sz)
     h = cell_hash(i.astype(np.int64), j.astype(np.int64))
     if tex.get("checker", False):
-        w = ((i + j) % 2).astype(np.float64) * 0.8 + 0.2 * h
+        w = ((i + j) % 2).astype(np.float32) * 0.8 + 0.2 * h
     else:
         w = h
     out = _mix(tex["c1"], tex["c2"], w)
     out *= (0.92 + 0.16 * fbm(s * 5 + ox, t * 5 + oy, 2))[:, None]
     fs, ft = s - i * sz, t - j * sz
     m = (fs < grout) | (ft < grout)
-    out[m] = np.asarray(tex.get("cg", [0.75, 0.75, 0.72]), np.float64)
+    out[m] = np.asarray(tex.get("cg", [0.75, 0.75, 0.72]), np.float32)
     return out
 
 
@@ -174,7 +174,7 @@ def _poster(tex: dict, s, t, ox, oy) -> np.ndarray:
     x = (s + hw) / (2 * hw)  # 0..1 across the picture
     y = (t + hh) / (2 * hh)
     for sh in tex.get("shapes", []):
-        c = np.asarray(sh["c"], np.float64)
+        c = np.asarray(sh["c"], np.float32)
         if sh["kind"] == "disc":
             m = ((x - sh["x"]) * hw) ** 2 + ((y - sh["y"]) * hh) ** 2 < (sh["r"] * min(hw, hh)) ** 2
         elif sh["kind"] == "rect":
@@ -186,5 +186,5 @@ def _poster(tex: dict, s, t, ox, oy) -> np.ndarray:
         out[m] = c
     fr = tex.get("frame", 0.03)
     border = (np.abs(s) > hw - fr) | (np.abs(t) > hh - fr)
-    out[border] = np.asarray(tex.get("cf", [0.1, 0.08, 0.06]), np.float64)
+    out[border] = np.asarray(tex.get("cf", [0.1, 0.08, 0.06]), np.float32)
     return out

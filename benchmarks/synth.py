@@ -1,0 +1,100 @@
+"""Synthetic scenes: rendering frames/s at 320x180 (anti-aliased) and the wall time of a sequence.
+
+    python benchmarks/synth.py [--scene room0] [--renders 40] [--frames 500] [--skip-sequence]
+
+Prints: machine load, scene size, frames/s of ``Scene.render`` (supersample 2, the default, and 1),
+the split between ray casting and texturing, and the wall time of ``generate`` for ``--frames``
+frames (trajectory, renders, JPEG/PNG writing, mesh and metadata). Target: >= 10 frames/s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from evennicer.data.synth import build_scene, generate
+
+
+def _load() -> str:
+    return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def _fps(scene, poses, k: int) -> tuple[float, float]:
+    scene.render(poses[0], supersample=k)  # warm-up: ray directions and buffers are cached
+    times = []
+    for p in poses:
+        t0 = time.perf_counter()
+        scene.render(p, supersample=k)
+        times.append(time.perf_counter() - t0)
+    times = np.asarray(times)
+    return 1.0 / times.mean(), 1.0 / np.median(times)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="room0")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--renders", type=int, default=40, help="renders timed per setting")
+    ap.add_argument("--frames", type=int, default=500, help="frames of the timed sequence")
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=180)
+    ap.add_argument("--skip-sequence", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    print(
+        f"date {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}; {platform.processor() or 'cpu'}, "
+        f"{os.cpu_count()} cores; {_load()}"
+    )
+    t0 = time.perf_counter()
+    scene = build_scene(args.scene, args.seed, frames=args.frames, width=args.width, height=args.height)
+    t_build = time.perf_counter() - t0
+    print(
+        f"scene {args.scene} seed {args.seed}: room {scene.room}, "
+        f"{len(scene.spec['primitives'])} primitives, "
+        f"{len(scene.triangles)} ray-casting triangles; build + trajectory {t_build:.2f} s"
+    )
+    idx = np.linspace(0, len(scene.timestamps) - 1, args.renders).round().astype(int)
+    poses = scene.pose_at(scene.timestamps[idx])
+    for k in (2, 1):
+        mean_fps, med_fps = _fps(scene, poses, k)
+        print(
+            f"render {args.width}x{args.height} supersample {k} "
+            f"({k * k}{'+1' if k % 2 == 0 else ''} rays/px): "
+            f"{mean_fps:.1f} frames/s (median {med_fps:.1f}); {_load()}"
+        )
+    dirs, _, buf = scene._dirs(scene.camera, 2)
+    tc = []
+    for p in poses[:10]:
+        t0 = time.perf_counter()
+        scene.cast(p, dirs, buf)
+        tc.append(time.perf_counter() - t0)
+    print(f"  of which ray casting (supersample 2): {1000 * np.mean(tc):.1f} ms per frame")
+    if not args.skip_sequence:
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            generate(
+                args.scene,
+                os.path.join(d, "seq"),
+                frames=args.frames,
+                width=args.width,
+                height=args.height,
+                seed=args.seed,
+                progress=False,
+            )
+            wall = time.perf_counter() - t0
+        print(
+            f"sequence: {args.frames} frames {args.width}x{args.height} (supersample 2) "
+            f"written in {wall:.1f} s "
+            f"({args.frames / wall:.1f} frames/s overall); {_load()}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
