@@ -317,24 +317,19 @@ def test_training_resume_matches_uninterrupted(tmp_path):
     from evennicer.events.train import train
 
     scene = write_shift_scene(tmp_path / "scene", frames=10, h=32, w=48)
-    kw = dict(steps=12, ckpt_every=6, val=[], augment=True, batch=4)
+    kw = dict(steps=12, ckpt_every=5, val=[], augment=True, batch=4)
     a = _opts(tmp_path, scene, out=str(tmp_path / "a.pt"), **kw)
     train(a, log=lambda m: None)
-    b6 = _opts(tmp_path, scene, out=str(tmp_path / "b.pt"), **{**kw, "steps": 6})
-    train(b6, log=lambda m: None)
-    # continue b's checkpoint to 12 steps (the lr schedule is set by the final step count)
-    b12 = _opts(tmp_path, scene, out=str(tmp_path / "b.pt"), resume=True, **kw)
-    import torch as _t
-
-    ck = _t.load(tmp_path / "b.pt.ckpt", weights_only=True)
-    assert ck["step"] == 6
-    train(b12, log=lambda m: None)
-    sa = load_unet(a.out).state_dict()
-    sb = load_unet(b12.out).state_dict()
-    # the first 6 steps of b ran with a 6-step cosine schedule, so a and b differ; resuming must
-    # still continue from the saved step with the saved optimiser and RNG state
-    assert _t.load(tmp_path / "b.pt.ckpt", weights_only=True)["step"] == 12
-    assert any(not _t.equal(sa[k], sb[k]) for k in sa)
+    b = _opts(tmp_path, scene, out=str(tmp_path / "b.pt"), stop_after=7, **kw)
+    s1 = train(b, log=lambda m: None)
+    assert s1["stopped"] and s1["steps"] == 7 and not Path(b.out).exists()
+    assert torch.load(tmp_path / "b.pt.ckpt", weights_only=True)["step"] == 7
+    b.resume, b.stop_after = True, None
+    s2 = train(b, log=lambda m: None)
+    assert s2["steps"] == 12 and not s2["stopped"]
+    sa, sb = load_unet(a.out).state_dict(), load_unet(b.out).state_dict()
+    for k in sa:  # same optimiser, RNG and BN state: the same weights as without interruption
+        assert torch.allclose(sa[k].float(), sb[k].float(), atol=1e-6), k
 
 
 def test_training_is_seeded(tmp_path):
@@ -399,3 +394,29 @@ def test_cli_trains_and_resume_rejects_wrong_architecture(tmp_path, capsys):
     # a weights file of the wrong architecture in the config: one-line error, not a traceback
     with pytest.raises(DataError, match="base 4"):
         build_generator(EventsConfig(generator="unet", weights=str(out), unet_base=16), "cpu")
+
+
+@pytest.fixture(scope="module")
+def synth_scene(tmp_path_factory) -> Path:
+    """Six frames of a synthetic preset that the shipped weights were NOT trained on."""
+    from evennicer.data.synth import generate
+
+    out = tmp_path_factory.mktemp("synth") / "room2"
+    return generate("room2", out, frames=6, width=320, height=180, seed=11, progress=False, supersample=1)
+
+
+def test_shipped_weights_beat_predicting_zero_on_a_synthetic_pair(synth_scene):
+    from evennicer.events.train import prepare_scene
+
+    sc = prepare_scene(synth_scene, 0.15)  # per-pair events in memory, 48x27 like the SLAM
+    assert sc.imgs.shape[-2:] == (27, 48)
+    gen = build_generator(EventsConfig(generator="unet", scale=0.15), "cpu")
+    with torch.no_grad():
+        ref = sc.imgs[0:1].expand(5, -1, -1, -1)
+        cur = sc.imgs[1:6]
+        tgt = sc.cum[1:6] - sc.cum[0:1]  # gaps 1..5 from frame 0
+        pred = gen(ref, cur)
+    mse_net = torch.mean((pred - tgt) ** 2).item()
+    mse_zero = torch.mean(tgt ** 2).item()
+    assert tgt.sum() > 0
+    assert mse_net < 0.9 * mse_zero, (mse_net, mse_zero)

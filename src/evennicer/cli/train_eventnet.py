@@ -34,6 +34,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "flips, time reversal")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT.ckpt")
+    p.add_argument("--stop-after", type=int, default=None, metavar="N",
+                   help="stop after N steps of this call, keeping OUT.ckpt (continue with --resume)")
     p.add_argument("--ckpt-every", type=int, default=200, help="steps between checkpoints")
     p.add_argument("--val-every", type=int, default=200, help="steps between validations")
     p.add_argument("--val-pairs", type=int, default=256, help="validation pairs (fixed, seeded)")
@@ -68,7 +70,8 @@ def main(args: argparse.Namespace) -> int:
                         scale=args.scale, crop=args.crop, base=args.base, heads=args.heads,
                         steps=args.steps, epochs=args.epochs, batch=args.batch, lr=args.lr,
                         bce_weight=args.bce_weight, augment=args.augment, seed=args.seed,
-                        resume=args.resume, ckpt_every=args.ckpt_every, val_every=args.val_every,
+                        resume=args.resume, stop_after=args.stop_after,
+                        ckpt_every=args.ckpt_every, val_every=args.val_every,
                         val_pairs=args.val_pairs, device=str(dev), progress=not (args.quiet or args.json))
 
     def log(msg: str) -> None:
@@ -76,6 +79,10 @@ def main(args: argparse.Namespace) -> int:
             print(msg)
 
     summary = train(opts, log=log)
+    if summary["stopped"]:
+        emit(args, summary, f"stopped at step {summary['steps']} of {summary['total_steps']}; "
+                            f"checkpoint {summary['checkpoint']} (continue with --resume)")
+        return 0
     v = summary.get("val")
     text = (f"wrote {summary['out']} ({summary['steps']} steps, {summary['seconds']:.0f} s, "
             f"train MSE {summary['train_mse']:.3f}"

@@ -56,6 +56,7 @@ class TrainOptions:
     augment: bool = False
     seed: int = 0
     resume: bool = False
+    stop_after: int | None = None  # stop after this many steps of this call (checkpoint kept)
     ckpt_every: int = 200
     val_every: int = 200
     val_pairs: int = 256
@@ -405,6 +406,7 @@ def train(opts: TrainOptions, log=print) -> dict:
 
     bar = tqdm(total=total, initial=step, disable=not opts.progress, desc="train-eventnet", unit="step")
     run_mse = None
+    start, stopped = step, False
     while step < total:
         for gp in optim.param_groups:
             gp["lr"] = _lr_at(step, total, opts.lr, opts.lr_min_factor)
@@ -433,11 +435,17 @@ def train(opts: TrainOptions, log=print) -> dict:
             history.append({"step": step, "train_mse": run_mse})
         if step % opts.ckpt_every == 0 or step == total:
             save_ckpt()
+        if opts.stop_after and step - start >= opts.stop_after and step < total:
+            save_ckpt()
+            stopped = True
+            break
     bar.close()
     model.eval()
     meta.update({"steps": step, "history": history})
-    save_weights(out, model, meta)
-    summary = {"out": str(out), "checkpoint": str(ckpt), "steps": step, "steps_per_epoch": steps_per_epoch,
+    if not stopped:
+        save_weights(out, model, meta)
+    summary = {"out": None if stopped else str(out), "stopped": stopped, "checkpoint": str(ckpt),
+               "steps": step, "total_steps": total, "steps_per_epoch": steps_per_epoch,
                "pairs": int(rows.shape[0]), "train_size": [int(h), int(w)], "out_scale": out_scale,
                "sources": {sc.name: sc.source for sc in scenes}, "seconds": time.time() - t0,
                "train_mse": run_mse, "val": history[-1] if history and vrows is not None else None}
