@@ -19,6 +19,9 @@ from scipy.interpolate import CubicSpline
 REPLICA_SPEED = 0.30  # m/s: about 1 cm per frame at 30 fps
 FAST_FACTOR = 4.0  # --fast multiplies the speed (the paper's hard case is 3-5x)
 UP = np.array([0.0, 0.0, 1.0])
+# every 5th frame is at least MIN_CHORD_RATIO * 5 * speed / fps apart: with --fast (4 cm/frame)
+# >= 12 cm, at speed factor s >= 3 s cm, so --speed 1.7 (or --fast) gives >= 5 cm
+MIN_CHORD_RATIO = 0.6
 
 
 def look_at(p: np.ndarray, g: np.ndarray, roll: np.ndarray) -> np.ndarray:
@@ -153,14 +156,14 @@ def _attempt(scene, rng, length: float, clearance: float) -> tuple[np.ndarray, n
         tries += 1
         cur = wps[-1]
         d = np.linalg.norm(free - cur, axis=1)
-        cand = np.nonzero((d > 0.8) & (d < 2.2))[0]
+        cand = np.nonzero((d > 0.7) & (d < 1.8))[0]
         if len(cand) == 0:
             break
         j = cand[rng.integers(len(cand))]
         step = free[j] - cur
         hdir = step / np.linalg.norm(step)
-        if heading is not None and hdir @ heading < -0.2 and rng.random() < 0.9:
-            continue  # avoid sharp U-turns (they make the rotation rate spike)
+        if heading is not None and hdir @ heading < -0.3 and tries < 1000:
+            continue  # no sharp U-turns: they spike the rotation rate and stall the camera
         if not _segment_clear(scene, cur, free[j], clearance + 0.15):
             continue
         wps.append(free[j])
@@ -178,9 +181,11 @@ def _attempt(scene, rng, length: float, clearance: float) -> tuple[np.ndarray, n
         dist = np.linalg.norm(dv, axis=1)
         dirs = dv / dist[:, None]
         ok = (dist > 1.2) & (dist < 4.5) & (np.abs(dirs[:, 2]) < 0.6)
-        if prev is not None:
-            ok &= dirs @ prev > np.cos(np.radians(65))
         idx = np.nonzero(ok)[0]
+        if prev is not None:  # turn by 25-75 degrees between waypoints (about 0.5 deg per frame)
+            cosang = dirs @ prev
+            pref = np.nonzero(ok & (cosang < np.cos(np.radians(25))) & (cosang > np.cos(np.radians(75))))[0]
+            idx = pref if len(pref) else np.nonzero(ok & (cosang > np.cos(np.radians(75))))[0]
         if len(idx) == 0:
             idx = np.nonzero(dist > 1.0)[0] if prev is None else [int(np.argmax(dirs @ prev))]
         k = idx[rng.integers(len(idx))]
@@ -233,6 +238,11 @@ def generate_trajectory(
         ):
             last_err = "camera came closer than the clearance"
             continue
+        if n_frames > 5:  # no cusps: 5 frames apart the camera is >= 60 % of the arc length away
+            cf = traj.centres(np.arange(n_frames) / fps)
+            if np.linalg.norm(cf[5:] - cf[:-5], axis=1).min() < MIN_CHORD_RATIO * 5 * speed_mps / fps:
+                last_err = "path turns too sharply"
+                continue
         g = traj._g(tq)
         if np.linalg.norm(g - c, axis=1).min() < 0.5:
             last_err = "look-at target too close"
