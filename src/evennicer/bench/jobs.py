@@ -93,8 +93,10 @@ def run_job(task: dict) -> dict:
     out = {"id": task["id"], "ok": False, "error": None, "seconds": 0.0}
     if not (rd / "summary.json").is_file() or not (rd / "traj.npz").is_file():
         args = [job["config"], "--out", str(rd), "--quiet"]
-        if rd.exists() and any(rd.iterdir()):
-            args.append("--force")  # an unfinished earlier attempt
+        if any((rd / "ckpt").glob("ckpt_*.pt")):
+            args.append("--resume")  # an interrupted earlier attempt: continue it
+        elif rd.exists() and any(rd.iterdir()):
+            args.append("--force")  # a failed earlier attempt without a checkpoint
         for o in job["overrides"]:
             args += ["--set", o]
         rc, msg = _call(cmds["run"] + ["run"] + args, log, task.get("timeout"))

@@ -190,7 +190,11 @@ def _mesh_section(run: RunData, ds, ecfg: EvalConfig, gt_mesh: str | Path | None
         why = "no GT poses/camera to cull by"
         return {"skipped": why}, {"skipped": why}
     gt_full = load_mesh(gpath)
-    rec_full = load_mesh(rec_path)
+    try:
+        rec_full = load_mesh(rec_path)
+    except DataError as e:  # an empty mesh of a run lost early is a result, not a user mistake
+        notes.append(f"reconstruction not evaluated: {e}")
+        return {"skipped": "empty reconstruction mesh"}, {"skipped": "empty reconstruction mesh"}
     gt_c, gt_fine, face_seen = cull_mesh(gt_full, poses, camera, max_edge=ecfg.cull_max_edge,
                                          max_views=ecfg.cull_max_views)
     rec_c, _, _ = cull_mesh(rec_full, poses, camera, max_edge=ecfg.cull_max_edge,
