@@ -1,0 +1,58 @@
+"""``evennicer run CONFIG [--out DIR] [--force] [--resume]``: NICE-SLAM / EvenNICER-SLAM on a
+dataset, writing a run directory (config.yaml, log.txt, traj_est.txt, traj_gt.txt, traj.npz,
+summary.json, mesh.ply, ckpt/). ``--resume`` continues from the last checkpoint in DIR and gives
+the same trajectory as an uninterrupted run (same machine, same seed)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from .common import add_config_args, add_output_args, emit, load
+
+RUN_FILES = ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "summary.json",
+             "mesh.ply")
+
+
+def configure(p):
+    add_config_args(p, config_positional=True)
+    p.add_argument("--out", default=None, help="run directory (default: output.dir of the config)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--device", default=None, help="override the config's device (auto, cpu, cuda:N)")
+    add_output_args(p)
+
+
+def main(args) -> int:
+    import dataclasses
+
+    from ..data import open_dataset
+    from ..device import select_device
+    from ..errors import RunError
+    from ..runs import RunDir
+    from ..slam.system import run_slam
+
+    if args.force and args.resume:
+        raise RunError("--force and --resume exclude each other")
+    cfg = load(args, args.config)
+    out = Path(args.out) if args.out else Path(cfg.output.dir)
+    cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, dir=str(out)))
+    if args.device:
+        cfg = dataclasses.replace(cfg, device=args.device)
+    if args.force and out.is_dir():
+        for name in RUN_FILES:
+            (out / name).unlink(missing_ok=True)
+        shutil.rmtree(out / "ckpt", ignore_errors=True)
+    run_dir = RunDir.create(out, force=args.force, resume=args.resume)
+    device = select_device(cfg.device)
+    dataset = open_dataset(cfg.camera, cfg.data)
+    if cfg.events.enabled:
+        from ..events.io import attach_events
+
+        attach_events(dataset, cfg.data.events_path)
+    summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
+                       progress=cfg.output.progress and not args.quiet)
+    text = (f"{summary['status']}: {summary['frames_processed']}/{summary['frames_total']} frames, "
+            f"{summary['seconds']:.1f} s ({summary['seconds_per_frame']:.2f} s/frame) -> {out}")
+    emit(args, summary, text)
+    return 0

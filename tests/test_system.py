@@ -1,0 +1,120 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import slam_toy
+from evennicer.cli.main import main as cli_main
+from evennicer.config import load_config
+from evennicer.geometry import const_speed_guess
+from evennicer.runs import RunDir
+from evennicer.slam.system import SLAM, frame_schedule, is_mapping_frame, run_slam
+
+CPU = torch.device("cpu")
+TINY = ["rendering.n_samples=8", "rendering.n_surface=4", "decoders.fourier_scale=3",
+        "tracking.iters=2", "tracking.pixels=48", "tracking.ignore_edge_w=4", "tracking.ignore_edge_h=4",
+        "mapping.iters=2", "mapping.iters_first=3", "mapping.pixels=64", "mapping.every_frame=2",
+        "mapping.keyframe_every=2", "mapping.refine_iters=2", "mapping.refine_outer=1",
+        "tracking.lost_depth_residual=100", "output.mesh_resolution=0.12"]
+
+
+def tiny(*extra):
+    return load_config(None, TINY + list(extra))
+
+
+def test_schedule_and_mapping_frames():
+    cfg = tiny("events.rgbd_every=3", "mapping.every_frame=3")
+    assert frame_schedule(8, cfg) == list(range(8))
+    assert [t for t in range(8) if is_mapping_frame(t, cfg, t == 0)] == [0, 3, 6]
+    sub = tiny("events.rgbd_every=3", "events.baseline=subsample", "mapping.every_frame=5")
+    assert frame_schedule(8, sub) == [0, 3, 6]
+    assert all(is_mapping_frame(t, sub, t == 0) for t in [0, 3, 6])
+    plain = tiny("mapping.every_frame=5")
+    assert [t for t in range(12) if is_mapping_frame(t, plain, t == 0)] == [0, 5, 10]
+
+
+def test_strict_sparse_rgbd_mapper_never_reads_hidden_frames():
+    cfg = tiny("events.rgbd_every=3", "mapping.every_frame=3")
+    ds = slam_toy.ToyDataset(8)  # the last frame (7) is event-only: refinement must not use it
+    slam = SLAM(cfg, ds, CPU, strict_rgbd=True)
+    reads = []
+    orig = slam.ds.rgbd
+    slam.ds.rgbd = lambda i: (reads.append(i), orig(i))[1]
+    mapped = []
+    orig_map = slam.mapper.map_frame
+    slam.mapper.map_frame = lambda model, rgb, depth, c2w, kfs, first=False: (
+        mapped.append(rgb.copy()), orig_map(model, rgb, depth, c2w, kfs, first))[1]
+    summary = slam.run()
+    assert summary["status"] == "completed"
+    assert reads and all(i % 3 == 0 for i in reads)
+    assert len(mapped) == 3
+    for rgb, t in zip(mapped, [0, 3, 6]):
+        np.testing.assert_array_equal(rgb, ds[t].rgb)
+    with pytest.raises(AssertionError):
+        slam.ds.rgbd(1)  # the wrapper really is strict
+    tr = slam.trajectory()
+    assert tr["rgbd"].tolist() == [t % 3 == 0 for t in range(8)]
+    # NICE-SLAM at tau, 'extrapolate': event-only frames are the constant-speed extrapolation
+    est = tr["est"]
+    np.testing.assert_allclose(est[2], const_speed_guess(est[1], est[0]), atol=1e-9)
+    np.testing.assert_allclose(est[7], const_speed_guess(est[6], est[5]), atol=1e-9)
+
+
+def test_subsample_baseline_processes_every_tau_th_frame(tmp_path):
+    cfg = tiny("events.rgbd_every=3", "events.baseline=subsample", "output.mesh=false")
+    ds = slam_toy.ToyDataset(7)
+    summary = run_slam(cfg, ds, CPU, RunDir.create(tmp_path / "run"), strict_rgbd=True)
+    assert summary["status"] == "completed" and summary["frames_total"] == 3
+    tr = np.load(tmp_path / "run" / "traj.npz")
+    assert tr["frame_ids"].tolist() == [0, 3, 6]
+    assert summary["mapping_calls"] == 3
+
+
+def test_lost_tracking_stops_cleanly_and_writes_every_output(tmp_path):
+    cfg = tiny("tracking.lost_max_jump=0.0")  # any motion counts as a jump
+    ds = slam_toy.ToyDataset(6)
+    out = tmp_path / "run"
+    summary = run_slam(cfg, ds, CPU, RunDir.create(out))
+    assert summary["status"] == "lost"
+    assert summary["failed_at"] == 1 and summary["frames_processed"] == 1
+    for name in ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz",
+                 "summary.json", "mesh.ply"):
+        assert (out / name).is_file(), name
+    assert list((out / "ckpt").glob("ckpt_*.pt"))
+    assert "lost tracking at frame 1" in (out / "log.txt").read_text()
+    assert json.loads((out / "summary.json").read_text())["status"] == "lost"
+
+
+def test_resume_gives_the_same_trajectory(tmp_path):
+    cfg = tiny("output.ckpt_every=2", "output.mesh=false")
+    full = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "a"))
+    assert full["status"] == "completed"
+    # stop after 3 frames (the last checkpoint is after 2), then resume to the end
+    part = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "b"), stop_after=3)
+    assert part["status"] == "stopped"
+    rest = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "b", resume=True),
+                    resume=True)
+    assert rest["status"] == "completed" and rest["frames_processed"] == 6
+    a = np.load(tmp_path / "a" / "traj.npz")
+    b = np.load(tmp_path / "b" / "traj.npz")
+    assert a["frame_ids"].tolist() == b["frame_ids"].tolist()
+    np.testing.assert_allclose(b["est"], a["est"], atol=1e-5, rtol=0)
+    assert not np.allclose(a["est"][1:], a["gt"][1:], atol=1e-7)  # it really tracked
+
+
+def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):
+    out = tmp_path / "tum"
+    args = ["run", "tum/fr1_rpy", "--out", str(out), "--quiet", "--set", f"data.path={tum_slice}"]
+    for s in TINY + ["mapping.every_frame=4", "data.num_frames=6", "grid.bound_frames=3"]:
+        args += ["--set", s]
+    assert cli_main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_total"] == 6 and summary["method"] == "nice" and summary["tau"] == 1
+    assert summary["status"] in ("completed", "lost")
+    for name in ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "mesh.ply"):
+        assert (out / name).is_file(), name
+    lines = [ln for ln in (out / "traj_est.txt").read_text().splitlines() if not ln.startswith("#")]
+    assert len(lines) == summary["frames_processed"] and len(lines[0].split()) == 8
+    # an existing run directory needs --force or --resume (one-line error, exit 2)
+    assert cli_main(["run", "tum/fr1_rpy", "--out", str(out), "--quiet"]) == 2
