@@ -270,108 +270,200 @@ def esim_py_pair(L0: np.ndarray, L1: np.ndarray, c_pos: float = 0.1, c_neg: floa
 # --------------------------------------------------------------------------- stream mode kernels
 
 
-@nb.njit(cache=True, inline="always")
-def _n_up(ref, L1, C):  # pragma: no cover - numba
-    """Number of k >= 1 with ref + k*C <= L1."""
-    if ref + C > L1:
-        return 0
-    k = int((L1 - ref) / C)
-    while ref + (k + 1) * C <= L1:
-        k += 1
-    while k > 0 and ref + k * C > L1:
-        k -= 1
-    return k
-
-
-@nb.njit(cache=True, inline="always")
-def _n_down(ref, L1, C):  # pragma: no cover - numba
-    """Number of k >= 1 with ref - k*C >= L1."""
-    if ref - C < L1:
-        return 0
-    k = int((ref - L1) / C)
-    while ref - (k + 1) * C >= L1:
-        k += 1
-    while k > 0 and ref - k * C < L1:
-        k -= 1
-    return k
-
-
-@nb.njit(cache=True, inline="always")
-def _count_px(i, L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
-    a = np.float64(L0[i])
-    b = np.float64(L1[i])
-    if abs(b - a) <= TOLERANCE:
-        counts[i] = 0
-    elif b > a:
-        counts[i] = _n_up(ref[i], b, cpos[i])
-    else:
-        counts[i] = _n_down(ref[i], b, cneg[i])
-
-
-@nb.njit(cache=True, inline="always")
-def _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
-             out_i, out_t, out_p, keep):  # pragma: no cover - numba
-    start = offsets[i]
-    cnt = offsets[i + 1] - start
-    if cnt == 0:
-        return
-    dt = t1 - t0
-    a = np.float64(L0[i])
-    b = np.float64(L1[i])
-    r = ref[i]
-    last = last_t[i]
-    up = b > a
-    C = cpos[i] if up else cneg[i]
-    sgn = 1.0 if up else -1.0
-    inv = dt / (b - a)
-    for k in range(1, cnt + 1):
-        level = r + sgn * k * C
-        frac = (level - a) * inv  # time since t0 of this crossing, linear in L
-        if frac < 0.0:
-            frac = 0.0
-        elif frac > dt:
-            frac = dt
-        t = t0 + frac
-        j = start + k - 1
-        out_i[j] = i
-        out_t[j] = t
-        out_p[j] = 1 if up else -1
-        if t - last >= refractory:
-            keep[j] = True
-            last = t
-        else:
-            keep[j] = False
-    ref[i] = r + sgn * cnt * C
-    last_t[i] = last
-
-
 @nb.njit(cache=True)
-def _count_serial(L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
+def _count_kernel(L0, L1, ref, cpos, cneg, offsets):  # pragma: no cover - numba
+    """Crossings per pixel: k >= 1 with ref + k*C+ <= L1 (rise) or ref - k*C- >= L1 (fall);
+    written as running offsets: pixel i's events go to [offsets[i], offsets[i+1])."""
+    offsets[0] = 0
     for i in range(L0.shape[0]):
-        _count_px(i, L0, L1, ref, cpos, cneg, counts)
-
-
-@nb.njit(cache=True, parallel=True)
-def _count_parallel(L0, L1, ref, cpos, cneg, counts):  # pragma: no cover - numba
-    for i in nb.prange(L0.shape[0]):
-        _count_px(i, L0, L1, ref, cpos, cneg, counts)
+        a = np.float64(L0[i])
+        b = np.float64(L1[i])
+        r = ref[i]
+        k = 0
+        if abs(b - a) > TOLERANCE:
+            if b > a:
+                C = cpos[i]
+                if r + C <= b:
+                    k = int((b - r) / C)
+                    while r + (k + 1) * C <= b:
+                        k += 1
+                    while k > 0 and r + k * C > b:
+                        k -= 1
+            else:
+                C = cneg[i]
+                if r - C >= b:
+                    k = int((r - b) / C)
+                    while r - (k + 1) * C >= b:
+                        k += 1
+                    while k > 0 and r - k * C < b:
+                        k -= 1
+        offsets[i + 1] = offsets[i] + k
 
 
 @nb.njit(cache=True)
-def _fill_serial(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
+def _fill_kernel(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
                  out_i, out_t, out_p, keep):  # pragma: no cover - numba
+    """Write each pixel's crossings (time linear in L between the samples), apply the refractory
+    period per pixel, move the reference by the number of crossings."""
+    dt = t1 - t0
     for i in range(L0.shape[0]):
-        _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets, out_i, out_t, out_p, keep)
+        start = offsets[i]
+        cnt = offsets[i + 1] - start
+        if cnt == 0:
+            continue
+        a = np.float64(L0[i])
+        b = np.float64(L1[i])
+        r = ref[i]
+        last = last_t[i]
+        up = b > a
+        C = cpos[i] if up else cneg[i]
+        sgn = 1.0 if up else -1.0
+        inv = dt / (b - a)
+        pol = 1 if up else -1
+        for k in range(1, cnt + 1):
+            frac = (r + sgn * k * C - a) * inv  # time since t0 of this crossing
+            t = t0 + min(max(frac, 0.0), dt)
+            j = start + k - 1
+            out_i[j] = i
+            out_t[j] = t
+            out_p[j] = pol
+            if t - last >= refractory:
+                keep[j] = True
+                last = t
+            else:
+                keep[j] = False
+        ref[i] = r + sgn * cnt * C
+        last_t[i] = last
 
 
-@nb.njit(cache=True, parallel=True)
-def _fill_parallel(L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets,
-                   out_i, out_t, out_p, keep):  # pragma: no cover - numba
-    for i in nb.prange(L0.shape[0]):
-        _fill_px(i, L0, L1, ref, cpos, cneg, last_t, t0, t1, refractory, offsets, out_i, out_t, out_p, keep)
+@nb.njit(cache=True)
+def _sort_small(t, ii, p, s, e):  # pragma: no cover - numba
+    """Stable in-place sort of t[s:e] (with ii, p): insertion sort, or merge sort when long."""
+    if e - s <= 64:
+        for a in range(s + 1, e):
+            tv = t[a]
+            iv = ii[a]
+            pv = p[a]
+            c = a - 1
+            while c >= s and t[c] > tv:
+                t[c + 1] = t[c]
+                ii[c + 1] = ii[c]
+                p[c + 1] = p[c]
+                c -= 1
+            t[c + 1] = tv
+            ii[c + 1] = iv
+            p[c + 1] = pv
+    else:
+        o = np.argsort(t[s:e], kind="mergesort")
+        ts_ = t[s:e].copy()
+        is_ = ii[s:e].copy()
+        ps_ = p[s:e].copy()
+        for a in range(e - s):
+            t[s + a] = ts_[o[a]]
+            ii[s + a] = is_[o[a]]
+            p[s + a] = ps_[o[a]]
 
 
-PARALLEL_MIN_PIXELS = 1 << 17  # below this, thread start-up costs more than it saves
+@nb.njit(cache=True)
+def _sorted_events(idx, ts, ps, keep, t0, t1, width):  # pragma: no cover - numba
+    """Kept events in time order (stable: ties keep pixel order) -> x, y, t, p.
+
+    Two-level bucket sort on time, cache-friendly: a counting sort into ~m/512 coarse bins
+    (few write streams), then inside each bin (which fits in cache) a counting sort into
+    sub-buckets of ~2 events and an insertion sort of each. Linear time for spread-out times;
+    a dense cluster of distinct times falls back to merge sort inside its sub-bucket."""
+    n = idx.shape[0]
+    m = 0
+    for j in range(n):
+        if keep[j]:
+            m += 1
+    span = t1 - t0
+    B = min(4096, max(1, m // 512))
+    scale = B / span if span > 0 else 0.0
+    start = np.zeros(B + 1, np.int64)
+    key = np.empty(n, np.int32)
+    for j in range(n):
+        if keep[j]:
+            k = int((ts[j] - t0) * scale)
+            k = 0 if k < 0 else (B - 1 if k >= B else k)
+            key[j] = k
+            start[k + 1] += 1
+    for b in range(B):
+        start[b + 1] += start[b]
+    pos = start[:-1].copy()
+    ii = np.empty(m, np.int32)
+    t = np.empty(m, np.float64)
+    p = np.empty(m, np.int8)
+    for j in range(n):
+        if keep[j]:
+            q = pos[key[j]]
+            pos[key[j]] = q + 1
+            ii[q] = idx[j]
+            t[q] = ts[j]
+            p[q] = ps[j]
+    big = 0
+    for b in range(B):
+        big = max(big, start[b + 1] - start[b])
+    ti = np.empty(big, np.float64)
+    iti = np.empty(big, np.int32)
+    pti = np.empty(big, np.int8)
+    sub = np.zeros(big // 2 + 2, np.int64)
+    subk = np.empty(big, np.int64)
+    for b in range(B):
+        s = start[b]
+        e = start[b + 1]
+        size = e - s
+        if size <= 64:
+            _sort_small(t, ii, p, s, e)
+            continue
+        nb2 = size // 2
+        lo = t0 + b / scale
+        sc2 = nb2 * scale
+        sub[: nb2 + 1] = 0
+        for a in range(s, e):
+            k = int((t[a] - lo) * sc2)
+            k = 0 if k < 0 else (nb2 - 1 if k >= nb2 else k)
+            subk[a - s] = k
+            sub[k + 1] += 1
+        for k in range(nb2):
+            sub[k + 1] += sub[k]
+        for a in range(s, e):
+            k = subk[a - s]
+            q = sub[k]
+            sub[k] = q + 1
+            ti[q] = t[a]
+            iti[q] = ii[a]
+            pti[q] = p[a]
+        q0 = 0
+        for k in range(nb2):  # sub[k] is now the end of sub-bucket k
+            q1 = sub[k]
+            for a in range(q0, q1):
+                t[s + a] = ti[a]
+                ii[s + a] = iti[a]
+                p[s + a] = pti[a]
+            if q1 - q0 > 64:
+                _sort_small(t, ii, p, s + q0, s + q1)
+            elif q1 - q0 > 1:  # insertion sort, inlined: calls with array arguments are costly
+                for a in range(s + q0 + 1, s + q1):
+                    tv = t[a]
+                    iv = ii[a]
+                    pv = p[a]
+                    c = a - 1
+                    while c >= s + q0 and t[c] > tv:
+                        t[c + 1] = t[c]
+                        ii[c + 1] = ii[c]
+                        p[c + 1] = p[c]
+                        c -= 1
+                    t[c + 1] = tv
+                    ii[c + 1] = iv
+                    p[c + 1] = pv
+            q0 = q1
+    x = np.empty(m, np.uint16)
+    y = np.empty(m, np.uint16)
+    for a in range(m):
+        x[a] = ii[a] % width
+        y[a] = ii[a] // width
+    return x, y, t, p
 
 
 # --------------------------------------------------------------------------- the simulator
@@ -443,40 +535,33 @@ class EventSimulator:
         a_eff = self._leak(self.L_prev, self.t_prev)
         b_eff = self._leak(b, t1)
         n = b.shape[0]
-        counts = np.empty(n, dtype=np.int64)
-        par = n >= PARALLEL_MIN_PIXELS
-        (_count_parallel if par else _count_serial)(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, counts)
-        offsets = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(counts, out=offsets[1:])
+        offsets = np.empty(n + 1, dtype=np.int64)
+        _count_kernel(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, offsets)
         total = int(offsets[-1])
-        out_i = np.empty(total, dtype=np.int64)
+        out_i = np.empty(total, dtype=np.int32)
         out_t = np.empty(total, dtype=np.float64)
         out_p = np.empty(total, dtype=np.int8)
         keep = np.empty(total, dtype=np.bool_)
-        fill = _fill_parallel if par else _fill_serial
-        fill(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, self.last_t, self.t_prev, t1,
+        _fill_kernel(a_eff, b_eff, self.ref, self.c_pos, self.c_neg, self.last_t, self.t_prev, t1,
              float(self.cfg.refractory), offsets, out_i, out_t, out_p, keep)
-        if not keep.all():
-            out_i, out_t, out_p = out_i[keep], out_t[keep], out_p[keep]
         if self.cfg.shot_noise_rate > 0:
-            out_i, out_t, out_p = self._add_noise(out_i, out_t, out_p, t1)
-        order = np.argsort(out_t, kind="stable")
-        out_i, out_t, out_p = out_i[order], out_t[order], out_p[order]
+            out_i, out_t, out_p, keep = self._add_noise(out_i, out_t, out_p, keep, t1)
+        x, y, t, p = _sorted_events(out_i, out_t, out_p, keep, self.t_prev, t1, self.width)
         self.L_prev = b.copy()
         self.t_prev = t1
         self.samples += 1
-        return Events(out_i % self.width, out_i // self.width, out_t, out_p, self.height, self.width)
+        return Events(x, y, t, p, self.height, self.width)
 
-    def _add_noise(self, out_i, out_t, out_p, t1):
+    def _add_noise(self, out_i, out_t, out_p, keep, t1):
         n_px = self.height * self.width
         k = int(self.rng.poisson(self.cfg.shot_noise_rate * n_px * (t1 - self.t_prev)))
         if k == 0:
-            return out_i, out_t, out_p
-        ni = self.rng.integers(0, n_px, k)
+            return out_i, out_t, out_p, keep
+        ni = self.rng.integers(0, n_px, k).astype(np.int32)
         nt = self.t_prev + (t1 - self.t_prev) * (1.0 - self.rng.random(k))  # in (t_prev, t1]
         np_ = np.where(self.rng.random(k) < 0.5, 1, -1).astype(np.int8)
         return (np.concatenate([out_i, ni]), np.concatenate([out_t, nt]),
-                np.concatenate([out_p, np_]))
+                np.concatenate([out_p, np_]), np.concatenate([keep, np.ones(k, np.bool_)]))
 
 
 # --------------------------------------------------------------------------- sequences
