@@ -105,24 +105,29 @@ def main() -> None:
               f"C={cfg.c_pos}, refractory={cfg.refractory}, serial Numba kernels (numba {numba.__version__})")
         print(f"load average before: {os.getloadavg()}")
         best = None
+        cbest = None
         for r in range(args.repeat):
-            a = time.perf_counter()
+            a, ca = time.perf_counter(), time.process_time()
             n_ev, t_dec, t_log, t_sim = run_stream(files, ts, cfg)
-            wall = time.perf_counter() - a
-            print(f"  stream run {r}: {n_ev} events in {wall:.3f} s -> {n_ev / wall / 1e6:.2f} M events/s, "
-                  f"{px / wall / 1e6:.1f} M pixel-samples/s (decode {t_dec:.3f} s, log {t_log:.3f} s, "
-                  f"simulate {t_sim:.3f} s)")
+            wall, cpu = time.perf_counter() - a, time.process_time() - ca
+            print(f"  stream run {r}: {n_ev} events in {wall:.3f} s wall ({cpu:.3f} s CPU) -> "
+                  f"{n_ev / wall / 1e6:.2f} M events/s, {px / wall / 1e6:.1f} M pixel-samples/s "
+                  f"(decode {t_dec:.3f} s, log {t_log:.3f} s, simulate {t_sim:.3f} s)")
             best = wall if best is None else min(best, wall)
-        print(f"STREAM best: {n_ev / best / 1e6:.2f} M events/s, {px / best / 1e6:.1f} M pixel-samples/s, "
+            cbest = cpu if cbest is None else min(cbest, cpu)
+        print(f"STREAM best: {n_ev / best / 1e6:.2f} M events/s, {px / best / 1e6:.1f} M pixel-samples/s "
+              f"wall; {n_ev / cbest / 1e6:.2f} M events per CPU-second; "
               f"{n_ev / (args.frames - 1):.0f} events/frame")
-        pbest = None
+        pbest = pcbest = None
         for _ in range(args.repeat):
-            a = time.perf_counter()
+            a, ca = time.perf_counter(), time.process_time()
             n_p = run_pairs(files, cfg)
-            w = time.perf_counter() - a
+            w, c = time.perf_counter() - a, time.process_time() - ca
             pbest = w if pbest is None else min(pbest, w)
+            pcbest = c if pcbest is None else min(pcbest, c)
         print(f"PAIRS best: {n_p} events in {pbest:.3f} s -> {n_p / pbest / 1e6:.2f} M events/s, "
-              f"{px / pbest / 1e6:.1f} M pixel-samples/s")
+              f"{px / pbest / 1e6:.1f} M pixel-samples/s wall; {px / pcbest / 1e6:.1f} M pixel-samples "
+              "per CPU-second")
         print(f"load average after: {os.getloadavg()}")
 
 

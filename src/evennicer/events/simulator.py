@@ -119,6 +119,14 @@ def log_intensity(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     rgb: (..., 3) float in [0, 1] or uint8 (divided by 255 first). A (H, W) array is taken as
     gray already. Torch tensors are accepted (converted with ``.numpy()``)."""
     a = rgb.detach().cpu().numpy() if hasattr(rgb, "detach") else np.asarray(rgb)
+    if a.ndim == 3 and a.shape[-1] == 3 and a.dtype in (np.uint8, np.float32, np.float64):
+        import cv2  # one SIMD pass; float RGB2GRAY uses exactly 0.299, 0.587, 0.114
+
+        g = cv2.cvtColor(np.ascontiguousarray(a, dtype=np.float32), cv2.COLOR_RGB2GRAY)
+        if a.dtype == np.uint8:
+            g *= np.float32(1.0 / 255.0)
+        g += np.float32(eps)
+        return np.log(g, out=g)
     if a.dtype == np.uint8:
         a = a.astype(np.float32) * np.float32(1.0 / 255.0)
     else:
