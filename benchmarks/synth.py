@@ -25,15 +25,18 @@ def _load() -> str:
     return "load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def _fps(scene, poses, k: int) -> tuple[float, float]:
+def _fps(scene, poses, k: int) -> tuple[float, float, float]:
+    """frames/s (mean, median wall time) and CPU seconds per frame (all threads of this process)."""
     scene.render(poses[0], supersample=k)  # warm-up: ray directions and buffers are cached
     times = []
+    c0 = time.process_time()
     for p in poses:
         t0 = time.perf_counter()
         scene.render(p, supersample=k)
         times.append(time.perf_counter() - t0)
+    cpu = (time.process_time() - c0) / len(poses)
     times = np.asarray(times)
-    return 1.0 / times.mean(), 1.0 / np.median(times)
+    return 1.0 / times.mean(), 1.0 / np.median(times), cpu
 
 
 def main() -> int:
@@ -62,11 +65,12 @@ def main() -> int:
     idx = np.linspace(0, len(scene.timestamps) - 1, args.renders).round().astype(int)
     poses = scene.pose_at(scene.timestamps[idx])
     for k in (2, 1):
-        mean_fps, med_fps = _fps(scene, poses, k)
+        mean_fps, med_fps, cpu = _fps(scene, poses, k)
         print(
             f"render {args.width}x{args.height} supersample {k} "
             f"({k * k}{'+1' if k % 2 == 0 else ''} rays/px): "
-            f"{mean_fps:.1f} frames/s (median {med_fps:.1f}); {_load()}"
+            f"{mean_fps:.1f} frames/s (median {med_fps:.1f}); CPU {1000 * cpu:.0f} ms/frame "
+            f"(= {1 / cpu:.1f} frames/s per busy core); {_load()}"
         )
     dirs, _, buf = scene._dirs(scene.camera, 2)
     tc = []
@@ -77,7 +81,7 @@ def main() -> int:
     print(f"  of which ray casting (supersample 2): {1000 * np.mean(tc):.1f} ms per frame")
     if not args.skip_sequence:
         with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             generate(
                 args.scene,
                 os.path.join(d, "seq"),
@@ -87,11 +91,11 @@ def main() -> int:
                 seed=args.seed,
                 progress=False,
             )
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         print(
             f"sequence: {args.frames} frames {args.width}x{args.height} (supersample 2) "
             f"written in {wall:.1f} s "
-            f"({args.frames / wall:.1f} frames/s overall); {_load()}"
+            f"({args.frames / wall:.1f} frames/s overall; CPU {cpu:.1f} s); {_load()}"
         )
     return 0
 

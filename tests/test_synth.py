@@ -49,18 +49,21 @@ def test_presets_are_eight_and_deterministic():
 
 
 @pytest.mark.parametrize("name", PRESETS)
-def test_every_preset_builds_a_valid_scene(name):
-    scene = build_scene(name, seed=1, frames=30, width=32, height=24)
+def test_every_preset_generates(name, tmp_path):
+    out = generate(name, tmp_path / name, frames=4, width=32, height=24, seed=1, progress=False)
+    assert len(list((out / "results").glob("frame*.jpg"))) == 4
+    scene = load_scene(out)
     Wr, Dr, Hr = scene.room
     assert 4.0 <= Wr <= 8.0 and 4.0 <= Dr <= 8.0 and 2.5 <= Hr <= 3.0
     assert 5 <= len(scene.spec["objects"]) <= 15
     kinds = {p["kind"] for p in scene.spec["primitives"]}
     assert {"room", "box"} <= kinds
-    # the camera stays inside, clear of every surface, looking at something within range
-    t = np.linspace(0, scene.timestamps[-1], 120)
-    c = scene.trajectory.centres(t)
+    # a longer trajectory of the same scene stays inside, clear of every surface
+    traj = build_scene(name, seed=1, frames=300).trajectory
+    c = traj.centres(np.linspace(0, 10.0, 300))
     assert scene.distance(c).min() >= 0.3
-    rgb, depth = scene.render(scene.pose_at(scene.timestamps[-1]), supersample=1)
+    assert not scene.inside_objects(c).any()
+    rgb, depth = scene.render(traj.pose_at(9.9), supersample=1)
     assert depth.min() > 0.05 and depth.max() < 10.0  # representable in a uint16 PNG at 6553.5
     assert rgb.std() > 0.02
 
@@ -188,11 +191,13 @@ def test_trajectory_is_c2_and_replica_like():
     np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
 
 
-def test_fast_gives_five_cm_every_fifth_frame():
-    scene = build_scene("office0", seed=1, frames=60, fast=True)
+@pytest.mark.parametrize("kw", [{"fast": True}, {"speed": 1.7}])
+def test_fast_or_speed_gives_five_cm_every_fifth_frame(kw):
+    scene = build_scene("office0", seed=1, frames=90, **kw)
     st = motion_stats(scene.pose_at(scene.timestamps))
     assert st["min_translation_5_frames_m"] >= 0.05
-    assert 3.0 < st["mean_translation_per_frame_m"] / 0.01 < 5.0
+    factor = 4.0 if kw.get("fast") else kw["speed"]
+    assert st["mean_translation_per_frame_m"] == pytest.approx(0.01 * factor, rel=0.1)
     t = np.linspace(0, scene.timestamps[-1], 400)
     assert scene.distance(scene.trajectory.centres(t)).min() >= 0.3
 

@@ -8,6 +8,11 @@ Public API::
     Scene.render(c2w (4,4), camera, supersample=2) -> rgb (H,W,3) f32 [0,1], depth (H,W) f32 m
     Scene.pose_at(t) -> (4,4) | (N,4,4);  Scene.mesh, Scene.bound, Scene.camera, Scene.timestamps
     PRESETS: the eight preset names;  build_scene(preset | "bare", seed, ...) -> Scene (no files)
+
+Camera speed: 0.3 m/s x ``speed`` (about 1 cm and 0.4-0.5 degrees per frame at 30 fps), x4 with
+``fast``. Every 5th frame is at least 0.6 x 5 x (speed per frame) apart (sharper turns are
+redrawn), so the EvenNICER benchmark's ">= 5 cm between every 5th frame" holds with ``fast``
+(>= 12 cm) or with ``speed >= 1.7``; ``meta.json`` -> ``motion`` reports the measured figures.
 """
 
 from .generate import (

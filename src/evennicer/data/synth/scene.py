@@ -18,6 +18,7 @@ when k is even. Ray directions have camera-frame z = 1, so the hit parameter is 
 from __future__ import annotations
 
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,19 @@ import open3d.core as o3c
 from ...geometry import PinholeCamera
 from .shapes import PART_CYL_BOTTOM, PART_CYL_SIDE, PART_CYL_TOP, primitive_mesh, yaw_matrix
 from .textures import albedo
+
+COLOUR_THREADS = 2  # texturing of one render is split over this many threads
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=COLOUR_THREADS, thread_name_prefix="synth-colour")
+        return _POOL
+
 
 MESH_EDGE = 0.08  # metres, grid edge of planar faces in the ground-truth mesh
 RAYCAST_EDGE = 1e3  # planar faces are not subdivided in the ray-casting mesh
@@ -327,17 +341,29 @@ class Scene:
         depth = np.where(np.isfinite(tc), tc, 0.0).astype(np.float32).reshape(cam.height, cam.width)
         ts, ids_s = t[:n_sub], ids[:n_sub]
         o = c2w[:3, 3]
-        if ids_s.min() >= 0:  # the usual case in a closed room
-            col = self.surface_colour(o.astype(np.float32) + ts[:, None] * d_w[:n_sub], ids_s)
+        col = np.zeros((n_sub, 3), dtype=np.float32)
+        ok = ids_s >= 0
+        if ok.all():  # the usual case in a closed room
+            hit = np.arange(n_sub)
         else:
-            ok = ids_s >= 0
-            col = np.zeros((n_sub, 3), dtype=np.float32)
-            if ok.any():
-                col[ok] = self.surface_colour(
-                    o.astype(np.float32) + ts[ok, None] * d_w[:n_sub][ok], ids_s[ok]
-                )
+            hit = np.nonzero(ok)[0]
+        self._colour_parallel(o.astype(np.float32), ts, d_w, ids_s, hit, col)
         rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
         return rgb, depth
+
+    def _colour_parallel(self, o, ts, d_w, ids, hit, col) -> None:
+        """col[hit] = colour of the hits; split over COLOUR_THREADS threads (NumPy releases the GIL)."""
+        n_chunks = COLOUR_THREADS if len(hit) >= 20000 else 1
+
+        def work(sel: np.ndarray) -> None:
+            col[sel] = self.surface_colour(o + ts[sel, None] * d_w[sel], ids[sel])
+
+        chunks = np.array_split(hit, n_chunks)
+        if n_chunks == 1:
+            work(chunks[0])
+            return
+        for f in [_pool().submit(work, c) for c in chunks]:
+            f.result()
 
     # ------------------------------------------------------------------ ground-truth mesh
     @property
