@@ -171,25 +171,46 @@ class EventsConfig:
     rgbd_every: int = opt(1, lo=1, doc="tau: RGB-D only on frames t % tau == 0")
     baseline: str = opt("extrapolate", choices=("extrapolate", "subsample"),
                         doc="NICE at tau: sub-sampled stream, or constant-speed in between")
-    mode: str = opt("default", choices=("default", "paper", "faithful"))
+    mode: str = opt("default", choices=("default", "paper", "faithful"),
+                    doc="presets of the keys below that are null; an explicit value always wins "
+                        "(slam.event_loss.MODE_PRESETS)")
     generator: str = opt("analytic", choices=("analytic", "unet"))
     weights: str | None = opt(None, doc="U-Net weights; None = bundled")
     unet_base: int = opt(16, lo=1, doc="U-Net base width (paper 64)")
     unet_heads: int = opt(2, choices=(1, 2), doc="2 = counts + 'event exists' head (UNet_2heads)")
     weight: float = opt(0.025, lo=0.0, doc="lambda")
     scale: float = opt(0.15, lo=0.0, hi=1.0, doc="event render scale s")
-    kernel_sizes: list[int] = opt([9])
-    kernel_weights: list[float] = opt([1.0])
-    sigma: float | None = opt(1.7, lo=0.0, doc="None = torchvision's default for the kernel size")
-    unblurred_weight: float = opt(0.0, lo=0.0)
+    kernel_sizes: list[int] | None = opt(None, doc="odd Gaussian kernel sizes; null = mode's")
+    kernel_weights: list[float] | None = opt(None, doc="one per kernel; null = all 1")
+    kernel_schedule: str | None = opt(None, choices=("sum", "coarse_to_fine"),
+                                      doc="sum = all kernels every iteration (the original); "
+                                          "coarse_to_fine = iterations split over kernels in order")
+    sigma: float | None = opt(None, lo=0.0, doc="null = torchvision's 0.3((k-1)/2-1)+0.8 (1.7 at k=9)")
+    unblurred_weight: float | None = opt(None, lo=0.0, doc="weight of the unblurred L2 term")
+    downsample: str | None = opt(None, choices=("area", "nearest"),
+                                 doc="events area-sum / image area-mean, or the original's NEAREST")
+    quantize_target: bool | None = opt(None, doc="round the blurred GT to uint8 (the original)")
+    select_by: str | None = opt(None, choices=("event", "total"),
+                                doc="best pose by the event loss (the original) or the total loss")
+    best_pose: str | None = opt(None, choices=("pre_step", "post_step"),
+                                doc="overrides tracking.best_pose when the event loss is on")
+    reference: str | None = opt(None, choices=("gt", "render"),
+                                doc="reference image: GT RGB of frame t_GT (the paper), or the "
+                                    "map rendered at t_GT's estimated pose (map bias cancels)")
     contrast: float = opt(0.1, lo=1e-6, doc="C of the analytic generator")
-    loss: str = opt("dense", choices=("dense", "sparse"))
-    sparse_pixels: int = opt(400, lo=1)
-    event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames")
-    event_only_lr: float | None = opt(None, lo=0.0)
-    motion_prior: float = opt(0.0, lo=0.0, doc="weight of a constant-velocity prior")
-    render_depth: str = opt("initial", choices=("gt", "initial", "uniform"),
-                            doc="how event-render samples are placed; gt = the original's leak")
+    loss: str = opt("dense", choices=("dense", "sparse"),
+                    doc="dense = full render at `scale`; sparse = log-intensity loss at sampled rays")
+    sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
+    sparse_event_fraction: float = opt(0.5, lo=0.0, hi=1.0,
+                                       doc="share of sparse rays drawn from pixels with events")
+    event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
+                                                       "null = mode's (faithful/paper: tracking.iters)")
+    event_only_lr: float | None = opt(None, lo=0.0, doc="null = mode's (faithful/paper: tracking.lr)")
+    motion_prior: float | None = opt(None, lo=0.0,
+                                     doc="weight of a constant-velocity prior (per cm / degree)")
+    render_depth: str | None = opt(None, choices=("gt", "initial", "uniform"),
+                                   doc="event-render samples on event-only frames: gt = the "
+                                       "original's leak, initial = depth rendered at the guess")
 
 
 @dataclass

@@ -1,0 +1,615 @@
+"""The EvenNICER event loss in the tracker (paper Eq. 2-3, reference §7), three modes, and a
+sparse (ray-sampled) variant.
+
+For a frame t > 0 with the RGB-D gap τ (``events.rgbd_every``):
+
+* reference frame t_GT = the largest multiple of τ below t (so t − τ <= t_GT <= t − 1), its GT
+  RGB image I_ref (an RGB-D frame, so it is available);
+* target E = Σ_{k = t_GT+1..t} E_k (int32 at full resolution, then down-sampled to the render
+  grid h x w = int(H·s) x int(W·s));
+* prediction Ê = f(↓I_ref, Î_t) with Î_t rendered at h x w from the pose being optimised and f
+  any event generator (``events.generator``);
+* L = λ · [u · Σ (E − Ê)² + Σ_k w_k · Σ (G_k∗E − G_k∗Ê)²] with Gaussian kernels G_k (reflect
+  padding, torchvision's σ formula by default).
+
+Modes (``events.mode``) and precedence
+--------------------------------------
+A mode only fills the ``EventsConfig`` keys that are null; a key given explicitly (YAML or
+``--set``) always wins over the mode. :data:`MODE_PRESETS` holds the presets and
+:func:`resolve_settings` applies them, giving one frozen :class:`EventSettings`.
+
+* ``faithful``: the authors' code (§14 items marked F): the current frame's GT depth places the
+  event-render samples even on event-only frames (``render_depth: gt``, the leak), the unblurred
+  term at weight 1 (``unblurred_weight`` is ignored by the original), the blurred target rounded to
+  uint8, NEAREST down-sampling of events and reference image, the best pose chosen by the event
+  loss alone with the post-step off-by-one.
+* ``paper``: the paper's equations: blurred term only, area-sum events / area-mean image, float
+  target; event-only frames render without GT depth (depth rendered at the initial guess places
+  the surface samples); best pose by the total loss, pre-step.
+* ``default``: ``paper`` plus what measurably helped in ``benchmarks/evennicer_vs_nice.py``: see
+  the preset below and docs/benchmarks.md for the ablation.
+
+Deliberate differences from the original in every mode (§14 "X" items): int32 accumulation (no
+uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
+down-sampling, a depth of the low-res grid taken at the nearest full-res pixel (the original
+resizes it bilinearly), no dead mask cross-entropy, frozen networks.
+
+Selection value versus gradient
+-------------------------------
+With ``kernel_schedule: coarse_to_fine`` the iterations of a frame are split over the kernels
+(largest first). Losses with different kernels are not comparable, so :meth:`loss` returns a
+tensor whose *value* is the loss with the finest kernel(s) (used by the tracker to pick the best
+pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).detach()`` form).
+
+Sparse variant (``events.loss: sparse``)
+----------------------------------------
+A log-intensity consistency loss (reference §15 item 4) at ``sparse_pixels`` rays (a share
+``sparse_event_fraction`` drawn from pixels with events, the rest uniform), rendered with
+``render_rays`` at full resolution: the analytic event model inverted,
+L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
+L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
+
+Plugging into the tracker: :class:`EventTerm` implements the tracker's extra-term protocol
+(``begin_frame``, ``loss``, ``end_frame``, ``state_dict``); :func:`build_event_terms` is what
+``slam.system.build_extra_terms`` calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from ..config import EventsConfig, RenderingConfig
+from ..geometry import PinholeCamera, camera_rays
+
+# ------------------------------------------------------------------------ modes and settings
+
+#: Values a mode gives the null keys of ``EventsConfig``. ``None`` here = "the tracker's own"
+#: (event_only_iters -> tracking.iters, event_only_lr -> tracking.lr).
+MODE_PRESETS: dict[str, dict] = {
+    "faithful": dict(kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=1.0,
+                     downsample="nearest", quantize_target=True, select_by="event",
+                     best_pose="post_step", render_depth="gt", reference="gt",
+                     event_only_iters=None, event_only_lr=None, motion_prior=0.0),
+    "paper": dict(kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
+                  downsample="area", quantize_target=False, select_by="total",
+                  best_pose="pre_step", render_depth="initial", reference="gt",
+                  event_only_iters=None, event_only_lr=None, motion_prior=0.0),
+    "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
+                    unblurred_weight=0.0, downsample="area", quantize_target=False,
+                    select_by="total", best_pose="pre_step", render_depth="initial",
+                    reference="gt", event_only_iters=None, event_only_lr=None,
+                    motion_prior=0.0),
+}
+
+
+@dataclass(frozen=True)
+class EventSettings:
+    """Every event-loss option resolved (mode presets applied). See ``EventsConfig`` docs."""
+
+    mode: str
+    loss: str
+    weight: float
+    scale: float
+    kernel_sizes: tuple[int, ...]
+    kernel_weights: tuple[float, ...]
+    kernel_schedule: str
+    sigma: float | None
+    unblurred_weight: float
+    downsample: str
+    quantize_target: bool
+    select_by: str
+    best_pose: str
+    render_depth: str
+    reference: str
+    event_only_iters: int | None
+    event_only_lr: float | None
+    motion_prior: float
+    contrast: float
+    sparse_pixels: int
+    sparse_event_fraction: float
+
+
+def resolve_settings(cfg: EventsConfig) -> EventSettings:
+    """Apply ``MODE_PRESETS[cfg.mode]`` to the null keys of ``cfg``; explicit keys win."""
+    preset = MODE_PRESETS[cfg.mode]
+    vals: dict = {}
+    for f in fields(EventSettings):
+        v = getattr(cfg, f.name, None)
+        if v is None and f.name in preset:
+            v = preset[f.name]
+        vals[f.name] = v
+    ks = tuple(int(k) for k in vals["kernel_sizes"])
+    for k in ks:
+        if k < 1 or k % 2 == 0:
+            raise ValueError(f"events.kernel_sizes: expected odd sizes >= 1, got {list(ks)}")
+    kw = vals["kernel_weights"]
+    kw = tuple(float(w) for w in kw) if kw is not None else (1.0,) * len(ks)
+    if len(kw) != len(ks):
+        from ..errors import ConfigError
+
+        raise ConfigError(f"events.kernel_weights: expected {len(ks)} values (one per kernel), "
+                          f"got {list(kw)}")
+    vals["kernel_sizes"], vals["kernel_weights"] = ks, kw
+    return EventSettings(**vals)
+
+
+def default_sigma(k: int) -> float:
+    """torchvision's σ for kernel size k: 0.3 ((k − 1)/2 − 1) + 0.8 (1.7 for k = 9)."""
+    return 0.3 * ((k - 1) * 0.5 - 1) + 0.8
+
+
+def kernel_plan(s: EventSettings, iteration: int, n_iters: int) -> list[tuple[int, float]]:
+    """The (kernel size, weight) pairs whose blurred term is optimised at ``iteration`` of
+    ``n_iters``. ``sum``: all kernels every iteration. ``coarse_to_fine``: iterations split into
+    len(kernels) contiguous chunks in the listed order (chunk j = iterations with
+    floor(i · K / n) = j); iterations >= n_iters (the post-step evaluation) use the last."""
+    pairs = list(zip(s.kernel_sizes, s.kernel_weights, strict=True))
+    if s.kernel_schedule == "sum" or len(pairs) <= 1:
+        return pairs
+    n = max(1, n_iters)
+    j = min(len(pairs) - 1, (min(iteration, n - 1) * len(pairs)) // n)
+    return [pairs[j]]
+
+
+def selection_plan(s: EventSettings) -> list[tuple[int, float]]:
+    """The kernels of the value used to compare poses (the last stage's)."""
+    pairs = list(zip(s.kernel_sizes, s.kernel_weights, strict=True))
+    return pairs if s.kernel_schedule == "sum" else pairs[-1:]
+
+
+# ------------------------------------------------------------------------ the event window
+
+
+def reference_index(t: int, tau: int) -> int:
+    """t_GT: the largest multiple of τ strictly below t (t >= 1)."""
+    if t < 1:
+        raise ValueError(f"frame {t}: the event loss starts at frame 1")
+    return ((t - 1) // tau) * tau
+
+
+def accumulation_window(t: int, tau: int) -> range:
+    """Frames whose event images are summed for frame t: t_GT + 1 .. t."""
+    return range(reference_index(t, tau) + 1, t + 1)
+
+
+class EventWindow:
+    """Running Σ E_k for the current window, as the original keeps it (§7.2), in int32.
+
+    ``add(t, events)`` before tracking frame t; ``end_frame(t, rgb)`` after it: on t % τ == 0
+    the reference becomes frame t and the sum is reset. While tracking t, ``acc`` holds
+    Σ_{k=t_GT+1..t} E_k and ``ref_index`` = t_GT.
+    """
+
+    def __init__(self, tau: int):
+        self.tau = int(tau)
+        self.acc: np.ndarray | None = None
+        self.ref_index: int | None = None
+        self.ref_rgb: np.ndarray | None = None
+        self.ref_depth: np.ndarray | None = None  # kept by EventTerm (reference: render)
+        self.ref_c2w: np.ndarray | None = None
+        self.last: int | None = None
+
+    def add(self, t: int, events: np.ndarray | None) -> None:
+        if events is not None:
+            e = np.asarray(events, dtype=np.int32)
+            self.acc = e.copy() if self.acc is None else self.acc + e
+        self.last = t
+
+    def end_frame(self, t: int, rgb: np.ndarray | None) -> None:
+        if t % self.tau == 0:
+            self.ref_index = t
+            self.ref_rgb = rgb
+            self.acc = None
+            self.last = t
+
+
+# ------------------------------------------------------------------------ pure loss pieces
+
+
+def _images():
+    from ..events import images
+
+    return images
+
+
+def low_res_size(camera: PinholeCamera, scale: float) -> tuple[int, int]:
+    """(h, w) = (int(H s), int(W s)), at least 1 x 1, as the original's ``render_img_rescale``."""
+    return max(1, int(camera.height * scale)), max(1, int(camera.width * scale))
+
+
+def downsample_events(events: torch.Tensor, h: int, w: int, method: str) -> torch.Tensor:
+    """(2, H, W) counts -> (2, h, w) float32: ``area`` = area sum (totals kept), ``nearest`` =
+    torchvision NEAREST point sampling (the original; most events are dropped)."""
+    im = _images()
+    if method == "area":
+        out = im.area_sum(events.to(torch.float32), h, w)
+    elif method == "nearest":
+        out = im.nearest_downsample(events, h, w)
+    else:
+        raise ValueError(f"unknown downsample {method!r}")
+    return torch.as_tensor(out).to(torch.float32)
+
+
+def downsample_image(rgb: torch.Tensor, h: int, w: int, method: str) -> torch.Tensor:
+    """(3, H, W) float image -> (3, h, w): area mean, or NEAREST (the original)."""
+    im = _images()
+    out = im.area_mean(rgb, h, w) if method == "area" else im.nearest_downsample(rgb, h, w)
+    return torch.as_tensor(out).to(torch.float32)
+
+
+def blur(x: torch.Tensor, k: int, sigma: float | None) -> torch.Tensor:
+    """(C, h, w) float -> (C, h, w): Gaussian blur, reflect padding, differentiable."""
+    im = _images()
+    if k <= 1:
+        return x
+    return im.gaussian_blur(x[None], k, sigma if sigma is not None else default_sigma(k))[0]
+
+
+def blurred_target(target: torch.Tensor, k: int, sigma: float | None, quantize: bool
+                   ) -> torch.Tensor:
+    """The blurred GT event image (C, h, w) float32. With ``quantize`` the original's
+    behaviour: the counts as uint8 (clipped at 255), blurred and rounded back to uint8 by
+    torchvision's integer path (an isolated event blurs to 0.056 and vanishes)."""
+    if k <= 1:
+        return target.to(torch.float32)
+    if not quantize:
+        return blur(target.to(torch.float32), k, sigma)
+    im = _images()
+    u8 = target.round().clamp(0, 255).to(torch.uint8)
+    out = im.gaussian_blur_uint8(u8[None], k, sigma if sigma is not None else default_sigma(k))[0]
+    return torch.as_tensor(out).to(torch.float32)
+
+
+def event_loss_value(pred: torch.Tensor, target: torch.Tensor,
+                     blurred: dict[int, torch.Tensor], plan: list[tuple[int, float]],
+                     weight: float, unblurred_weight: float, sigma: float | None) -> torch.Tensor:
+    """λ · [u · Σ (T − P)² + Σ_(k, w_k) in plan w_k · Σ (B_k − G_k∗P)²].
+
+    pred (2, h, w) float (differentiable), target (2, h, w) float, blurred: kernel -> blurred
+    target (2, h, w) (from :func:`blurred_target`)."""
+    total = pred.new_zeros(())
+    if unblurred_weight > 0:
+        total = total + unblurred_weight * ((target - pred) ** 2).sum()
+    for k, wk in plan:
+        if wk == 0:
+            continue
+        total = total + wk * ((blurred[k] - blur(pred, k, sigma)) ** 2).sum()
+    return weight * total
+
+
+def pose_deviation(c2w: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """Squared deviation of pose c2w (4, 4) from ref (4, 4) in (cm² + degree²):
+    |Δt|² / (1 cm)² + θ² / (1°)², with θ² ≈ ‖R − R_ref‖²_F / 2 (smooth at 0)."""
+    dt = c2w[:3, 3] - ref[:3, 3]
+    dr = ((c2w[:3, :3] - ref[:3, :3]) ** 2).sum() * 0.5
+    return (dt * dt).sum() / 1e-4 + dr * (180.0 / math.pi) ** 2
+
+
+def log_intensity_target(ref_log: torch.Tensor, events: torch.Tensor, contrast: float
+                         ) -> torch.Tensor:
+    """The analytic event model inverted: ln(gray(I_t)) ≈ ln(gray(I_ref)) + C · (pos − neg).
+    ref_log (N,), events (2, N) [neg, pos] -> (N,)."""
+    return ref_log + contrast * (events[1].to(ref_log.dtype) - events[0].to(ref_log.dtype))
+
+
+def log_gray_rgb(rgb: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """(N, 3) RGB -> (N,) ln(gray + eps), gray with OpenCV weights, input clamped to [0, 1]
+    straight-through (renders can leave [0, 1])."""
+    x = rgb + (rgb.clamp(0.0, 1.0) - rgb).detach()
+    g = 0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2]
+    return torch.log(g + eps)
+
+
+def nearest_pixel_values(img: np.ndarray, camera: PinholeCamera, h: int, w: int) -> np.ndarray:
+    """(H, W, ...) full-res image sampled at the nearest pixel of every low-res pixel centre
+    (``camera.pixel_grid(h, w)``) -> (h, w, ...)."""
+    u, v = camera.pixel_grid(h, w)
+    ui = np.clip(np.rint(u).astype(np.int64), 0, camera.width - 1)
+    vi = np.clip(np.rint(v).astype(np.int64), 0, camera.height - 1)
+    return np.asarray(img)[vi, ui]
+
+
+# ------------------------------------------------------------------------ the tracker term
+
+
+class EventTerm:
+    """The event loss as a tracker extra term (see ``slam.tracker`` for the protocol).
+
+    model: the scene model (frozen by the tracker); camera: the dataset camera; dataset: the
+    (possibly ``SparseRGBD``) dataset, used to rebuild the event window on resume and, in
+    ``faithful`` mode only, to read the hidden GT depth (the original's leak).
+    """
+
+    def __init__(self, settings: EventSettings, model, camera: PinholeCamera,
+                 render_cfg: RenderingConfig, generator, dataset, device: torch.device,
+                 tau: int, seed: int = 0, tracking_iters: int = 10):
+        self.s = settings
+        self.model = model
+        self.camera = camera
+        self.render_cfg = render_cfg
+        self.generator = generator
+        self.dataset = dataset
+        self.device = device
+        self.tau = int(tau)
+        self.seed = int(seed)
+        self.select_by_term = settings.select_by == "event"
+        # read by slam.system: per-frame overrides of the tracker (None = the tracker's own)
+        self.event_only_iters = settings.event_only_iters
+        self.event_only_lr = settings.event_only_lr
+        self.best_pose = settings.best_pose
+        self.tracking_iters = int(tracking_iters)
+        self.h, self.w = low_res_size(camera, settings.scale)
+        self.window = EventWindow(self.tau)
+        self.active = False
+        self.n_iters = 1
+        self.last_event_loss = float("nan")
+        self._ref_scale: float | None = None
+        self.init_t: torch.Tensor | None = None
+
+    # -- protocol ------------------------------------------------------------
+    def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None) -> None:
+        """Before tracking frame t: add E_t to the window, prepare target and reference.
+        ``ref`` (the tracker's ReferenceFrame) is only used on a rebuild; the window keeps
+        its own reference (set in :meth:`end_frame`)."""
+        t = int(frame.index)
+        rgbd = frame.has_rgbd if rgbd is None else bool(rgbd)
+        self.n_iters = self.tracking_iters
+        if not rgbd and self.event_only_iters is not None:
+            self.n_iters = int(self.event_only_iters)
+        self._ref_scale = None
+        self.active = False
+        if t == 0:
+            self.window.add(0, None)
+            return
+        t_gt = reference_index(t, self.tau)
+        if self.window.last == t - 1 and self.window.ref_index == t_gt:
+            self.window.add(t, frame.events)
+        else:  # first frame seen, or a resume: rebuild Σ E_k, k = t_GT+1..t, and I_ref
+            self._rebuild(t, t_gt, frame, ref)
+        if self.window.acc is None or self.window.ref_rgb is None:
+            return
+        self.active = True
+        self.init_t = torch.as_tensor(np.asarray(init_c2w), dtype=torch.float32,
+                                      device=self.device)
+        depth = self._render_depth_source(frame, rgbd)
+        if self.s.loss == "sparse":
+            self._begin_sparse(t, depth, ref)
+        else:
+            self._begin_dense(depth, ref)
+
+    def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
+        if not self.active:
+            return c2w.new_zeros(()) + 0.0 * c2w.sum()
+        if self.s.loss == "sparse":
+            opt, sel = self._sparse_loss(c2w)
+        else:
+            opt, sel = self._dense_loss(c2w, iteration)
+        self.last_event_loss = float(sel.detach())
+        if self.s.motion_prior > 0 and self.init_t is not None:
+            if self._ref_scale is None:
+                self._ref_scale = max(float(sel.detach()), 1e-12)
+            prior = self.s.motion_prior * self._ref_scale * pose_deviation(c2w, self.init_t)
+            opt, sel = opt + prior, sel + prior
+        return opt + (sel - opt).detach()
+
+    def end_frame(self, frame, c2w_est: np.ndarray | None = None) -> None:
+        t = int(frame.index)
+        if t % self.tau == 0:
+            rgb, depth = frame.rgb, frame.depth
+            if rgb is None:
+                rgb, depth = self._read_rgbd(t)
+            self.window.end_frame(t, rgb)
+            self.window.ref_depth = depth
+            self.window.ref_c2w = None if c2w_est is None else np.array(c2w_est, np.float64)
+
+    def state_dict(self) -> dict:
+        return {}  # the window is rebuilt from the dataset on resume (see begin_frame)
+
+    def load_state_dict(self, state: dict) -> None:
+        self.window = EventWindow(self.tau)
+
+    # -- data ------------------------------------------------------------------
+    def _events(self, k: int) -> np.ndarray | None:
+        src = getattr(self.dataset, "event_source", None)
+        if src is None:
+            inner = getattr(self.dataset, "dataset", None)
+            src = getattr(inner, "event_source", None)
+        if src is not None:
+            return src(k)
+        return self.dataset[k].events
+
+    def _read_rgbd(self, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        f = self.dataset.rgbd(t) if hasattr(self.dataset, "rgbd") else self.dataset[t]
+        return f.rgb, f.depth
+
+    def _rebuild(self, t: int, t_gt: int, frame, ref) -> None:
+        w = EventWindow(self.tau)
+        rgb, depth = self._read_rgbd(t_gt)
+        w.end_frame(t_gt, rgb)
+        w.ref_depth = depth
+        w.ref_c2w = None
+        if ref is not None and getattr(ref, "index", None) == t_gt:
+            w.ref_c2w = np.asarray(ref.c2w, dtype=np.float64)
+        elif self.window.ref_index == t_gt:
+            w.ref_c2w = self.window.ref_c2w
+        for k in range(t_gt + 1, t):
+            w.add(k, self._events(k))
+        w.add(t, frame.events if frame.events is not None else self._events(t))
+        self.window = w
+
+    def _render_depth_source(self, frame, rgbd: bool) -> np.ndarray | None | str:
+        """Full-res GT depth (H, W), ``"initial"`` or None (uniform samples only)."""
+        if rgbd and frame.depth is not None:
+            return frame.depth
+        if self.s.render_depth == "gt":  # the original's leak: the hidden GT depth
+            inner = getattr(self.dataset, "dataset", self.dataset)
+            return inner[int(frame.index)].depth
+        if self.s.render_depth == "initial":
+            return "initial"
+        return None
+
+    # -- rendering ---------------------------------------------------------------
+    def _render(self, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+                depth: torch.Tensor | None):
+        from .render import render_rays
+
+        o, d = camera_rays(self.camera, c2w, u, v)
+        n = o.shape[0]
+        b = max(1, int(self.render_cfg.ray_batch))
+        if n <= b:
+            return render_rays(self.model, o, d, depth, self.render_cfg, stage="color")
+        rgbs, depths = [], []
+        for i in range(0, n, b):
+            out = render_rays(self.model, o[i:i + b], d[i:i + b],
+                              None if depth is None else depth[i:i + b], self.render_cfg,
+                              stage="color")
+            rgbs.append(out.rgb)
+            depths.append(out.depth)
+        return _Out(torch.cat(rgbs), torch.cat(depths))
+
+    def _ray_depth(self, src, u: torch.Tensor, v: torch.Tensor, c2w: torch.Tensor
+                   ) -> torch.Tensor | None:
+        """(N,) depth of the sparse rays at integer pixels (u, v): GT, rendered at ``c2w``
+        without depth (``"initial"``), or None."""
+        if src is None:
+            return None
+        if isinstance(src, str):
+            with torch.no_grad():
+                out = self._render(c2w, u, v, None)
+            return out.depth.detach().clamp_min(0.0)
+        d = np.asarray(src)[v.long().cpu().numpy(), u.long().cpu().numpy()]
+        return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
+
+    # -- dense -------------------------------------------------------------------
+    def _begin_dense(self, depth_src, ref) -> None:
+        s = self.s
+        acc = torch.as_tensor(self.window.acc, device=self.device)
+        self.target = downsample_events(acc, self.h, self.w, s.downsample)
+        self.blurred = {k: blurred_target(self.target, k, s.sigma, s.quantize_target)
+                        for k in set(s.kernel_sizes)}
+        ref_c2w, ref_depth = self._reference_render_inputs(ref)
+        if ref_c2w is not None:  # reference = render: the map's own image at the ref pose
+            out = self._render_low(ref_c2w, self._low_depth(ref_depth, ref_c2w), False)
+            self.ref_low = out.rgb.permute(2, 0, 1)[None].detach()
+        else:
+            rgb = torch.as_tensor(np.asarray(self.window.ref_rgb, dtype=np.float32),
+                                  device=self.device).permute(2, 0, 1)
+            self.ref_low = downsample_image(rgb, self.h, self.w, s.downsample)[None]
+        self.depth_low = self._low_depth(depth_src, self.init_t)
+
+    def _render_low(self, c2w: torch.Tensor, depth: torch.Tensor | None, grad: bool):
+        """The whole (h, w) image at ``scale`` (``render_image``: gradient-checkpointed chunks)."""
+        from .render import render_image
+
+        out = render_image(self.model, self.camera, c2w, self.render_cfg, depth=depth,
+                           scale=self.s.scale, grad=grad)
+        if tuple(out.rgb.shape[:2]) != (self.h, self.w):
+            raise RuntimeError(f"event render is {tuple(out.rgb.shape[:2])}, expected "
+                               f"{(self.h, self.w)}")
+        return out
+
+    def _low_depth(self, src, c2w: torch.Tensor) -> torch.Tensor | None:
+        """(h, w) depth placing the surface samples: GT (nearest full-res pixel), rendered at
+        ``c2w`` without depth (``"initial"``), or None (uniform samples only)."""
+        if src is None:
+            return None
+        if isinstance(src, str):
+            return self._render_low(c2w, None, grad=False).depth.detach().clamp_min(0.0)
+        d = nearest_pixel_values(src, self.camera, self.h, self.w)
+        return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
+
+    def _reference_render_inputs(self, ref):
+        """(ref c2w tensor, ref GT depth (H, W)) when ``reference: render``, else (None, None).
+        The reference frame t_GT is an RGB-D frame, so its depth is available; its pose is the
+        estimate (after mapping) recorded in :meth:`end_frame`."""
+        if self.s.reference != "render":
+            return None, None
+        c2w = getattr(self.window, "ref_c2w", None)
+        if c2w is None:
+            return None, None
+        c2w_t = torch.as_tensor(np.asarray(c2w), dtype=torch.float32, device=self.device)
+        return c2w_t, getattr(self.window, "ref_depth", None)
+
+    def _dense_loss(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
+        s = self.s
+        out = self._render_low(c2w, self.depth_low, grad=True)
+        cur = out.rgb.permute(2, 0, 1)[None]
+        pred = self.generator(self.ref_low, cur)[0]
+        plan = kernel_plan(s, iteration, self.n_iters)
+        sel_plan = selection_plan(s)
+        opt = event_loss_value(pred, self.target, self.blurred, plan, s.weight,
+                               s.unblurred_weight, s.sigma)
+        if plan == sel_plan:
+            return opt, opt
+        with torch.no_grad():
+            sel = event_loss_value(pred.detach(), self.target, self.blurred, sel_plan, s.weight,
+                                   s.unblurred_weight, s.sigma)
+        return opt, sel
+
+    # -- sparse ------------------------------------------------------------------
+    def _begin_sparse(self, t: int, depth_src, ref_frame) -> None:
+        s = self.s
+        acc = np.asarray(self.window.acc)
+        H, W = acc.shape[-2:]
+        gen = np.random.default_rng(self.seed * 100003 + t)
+        n = int(s.sparse_pixels)
+        n_ev = int(round(n * s.sparse_event_fraction))
+        ev_idx = np.flatnonzero(acc.sum(0).reshape(-1) > 0)
+        picks = []
+        if n_ev > 0 and ev_idx.size > 0:
+            picks.append(gen.choice(ev_idx, size=n_ev, replace=ev_idx.size < n_ev))
+        n_rest = n - sum(p.size for p in picks)
+        picks.append(gen.integers(0, H * W, size=n_rest))
+        flat = np.concatenate(picks)
+        vi, ui = np.divmod(flat, W)
+        self._su = torch.as_tensor(ui, dtype=torch.float32, device=self.device)
+        self._sv = torch.as_tensor(vi, dtype=torch.float32, device=self.device)
+        ref_c2w, ref_depth = self._reference_render_inputs(ref_frame)
+        if ref_c2w is not None:
+            d = self._ray_depth(ref_depth, self._su, self._sv, ref_c2w)
+            with torch.no_grad():
+                ref = self._render(ref_c2w, self._su, self._sv, d).rgb.detach()
+        else:
+            ref = torch.as_tensor(np.asarray(self.window.ref_rgb, dtype=np.float32)[vi, ui],
+                                  device=self.device)
+        ev = torch.as_tensor(acc[:, vi, ui], device=self.device)
+        self.sparse_target = log_intensity_target(log_gray_rgb(ref), ev, s.contrast)
+        self.sparse_depth = self._ray_depth(depth_src, self._su, self._sv, self.init_t)
+
+    def _sparse_loss(self, c2w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        s = self.s
+        out = self._render(c2w, self._su, self._sv, self.sparse_depth)
+        r = (log_gray_rgb(out.rgb) - self.sparse_target) / s.contrast
+        val = s.weight * (r * r).sum()
+        return val, val
+
+
+@dataclass
+class _Out:
+    rgb: torch.Tensor
+    depth: torch.Tensor
+
+
+def build_terms(cfg, model, dataset, device: torch.device) -> list:
+    """The extra tracker terms for a whole ``Config`` (called by
+    ``slam.system.build_extra_terms``): [] when ``events.enabled`` is false, else one
+    :class:`EventTerm`."""
+    ev: EventsConfig = cfg.events
+    if not ev.enabled:
+        return []
+    from ..events.generators import build_generator
+
+    settings = resolve_settings(ev)
+    gen = build_generator(ev, device)
+    return [EventTerm(settings, model, dataset.camera, cfg.rendering, gen, dataset, device,
+                      tau=ev.rgbd_every, seed=cfg.seed, tracking_iters=cfg.tracking.iters)]
+
+
+__all__ = ["EventSettings", "EventTerm", "EventWindow", "MODE_PRESETS", "accumulation_window",
+           "blurred_target", "build_terms", "default_sigma", "downsample_events",
+           "downsample_image", "event_loss_value", "kernel_plan", "log_intensity_target",
+           "pose_deviation", "reference_index", "resolve_settings", "selection_plan"]

@@ -1,0 +1,201 @@
+"""Pure pieces of the EvenNICER event loss: the window, the modes, the kernel schedule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from evennicer.config import EventsConfig
+from evennicer.errors import ConfigError
+from evennicer.slam import event_loss as el
+
+# ----------------------------------------------------------------------------- window
+
+
+def test_reference_frame_and_window_tau5_frames_1_to_10():
+    expect_ref = {1: 0, 2: 0, 3: 0, 4: 0, 5: 0, 6: 5, 7: 5, 8: 5, 9: 5, 10: 5}
+    for t, r in expect_ref.items():
+        assert el.reference_index(t, 5) == r
+        assert list(el.accumulation_window(t, 5)) == list(range(r + 1, t + 1))
+        assert t - 5 <= r <= t - 1
+    assert el.reference_index(11, 5) == 10
+    with pytest.raises(ValueError):
+        el.reference_index(0, 5)
+
+
+def test_event_window_matches_sum_and_reference_over_frames():
+    """Replays the original's state machine (add before tracking, reset after RGB-D frames)."""
+    rng = np.random.default_rng(0)
+    tau = 5
+    ev = [np.zeros((2, 4, 6), np.int32)] + [rng.integers(0, 200, (2, 4, 6)).astype(np.int32)
+                                            for _ in range(12)]
+    rgb = [np.full((4, 6, 3), k / 20, np.float32) for k in range(13)]
+    w = el.EventWindow(tau)
+    w.add(0, None)
+    w.end_frame(0, rgb[0])
+    for t in range(1, 13):
+        w.add(t, ev[t])
+        r = el.reference_index(t, tau)
+        assert w.ref_index == r
+        assert w.ref_rgb is rgb[r]
+        want = sum(ev[k] for k in el.accumulation_window(t, tau))
+        assert w.acc.dtype == np.int32
+        np.testing.assert_array_equal(w.acc, want)
+        w.end_frame(t, rgb[t] if t % tau == 0 else None)
+    # int32: 5 frames of up to 199 events exceed uint8 without wrapping
+    assert w.acc.max() > 255 or ev[11].max() + ev[12].max() > 0
+
+
+# ----------------------------------------------------------------------------- modes
+
+
+def test_mode_presets_and_explicit_keys_win():
+    f = el.resolve_settings(EventsConfig(mode="faithful"))
+    assert (f.unblurred_weight, f.downsample, f.quantize_target, f.render_depth) == \
+        (1.0, "nearest", True, "gt")
+    assert (f.select_by, f.best_pose, f.kernel_sizes) == ("event", "post_step", (9,))
+    p = el.resolve_settings(EventsConfig(mode="paper"))
+    assert (p.unblurred_weight, p.downsample, p.quantize_target) == (0.0, "area", False)
+    assert p.render_depth != "gt" and p.select_by == "total"
+    d = el.resolve_settings(EventsConfig(mode="default"))
+    assert d.render_depth != "gt" and d.downsample == "area"
+    # an explicit key beats the mode
+    g = el.resolve_settings(EventsConfig(mode="faithful", unblurred_weight=0.5, render_depth="uniform",
+                                         kernel_sizes=[15, 5]))
+    assert (g.unblurred_weight, g.render_depth, g.kernel_sizes, g.kernel_weights) == \
+        (0.5, "uniform", (15, 5), (1.0, 1.0))
+    with pytest.raises(ConfigError):
+        el.resolve_settings(EventsConfig(kernel_sizes=[9, 5], kernel_weights=[1.0]))
+    with pytest.raises(ValueError):
+        el.resolve_settings(EventsConfig(kernel_sizes=[8]))
+
+
+def test_default_sigma_is_torchvision_formula():
+    assert el.default_sigma(9) == pytest.approx(1.7)
+    assert el.default_sigma(15) == pytest.approx(2.6)
+    assert el.default_sigma(5) == pytest.approx(1.1)
+
+
+def test_kernel_schedule_coarse_to_fine_and_sum():
+    s = el.resolve_settings(EventsConfig(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine"))
+    got = [el.kernel_plan(s, i, 10)[0][0] for i in range(10)]
+    assert got == [15] * 4 + [9] * 3 + [5] * 3
+    assert el.kernel_plan(s, 10, 10) == [(5, 1.0)]  # the post-step evaluation
+    assert el.selection_plan(s) == [(5, 1.0)]
+    got20 = [el.kernel_plan(s, i, 20)[0][0] for i in range(20)]
+    assert got20 == [15] * 7 + [9] * 7 + [5] * 6
+    s2 = el.resolve_settings(EventsConfig(kernel_sizes=[15, 9], kernel_weights=[0.5, 2.0],
+                                          kernel_schedule="sum"))
+    assert el.kernel_plan(s2, 3, 10) == [(15, 0.5), (9, 2.0)] == el.selection_plan(s2)
+
+
+# ----------------------------------------------------------------------------- the loss value
+
+
+def _np_blur(x: np.ndarray, k: int, sigma: float) -> np.ndarray:
+    """Independent reference: separable Gaussian (torchvision's kernel), reflect padding."""
+    half = (k - 1) / 2
+    g = np.exp(-0.5 * (np.linspace(-half, half, k) / sigma) ** 2)
+    g /= g.sum()
+    p = k // 2
+    out = np.empty_like(x, dtype=np.float64)
+    for c in range(x.shape[0]):
+        a = np.pad(x[c].astype(np.float64), p, mode="reflect")
+        rows = np.stack([np.convolve(r, g, mode="valid") for r in a])
+        out[c] = np.stack([np.convolve(col, g, mode="valid") for col in rows.T]).T
+    return out
+
+
+def _hand_example():
+    tgt = np.zeros((2, 12, 14), np.float32)
+    tgt[1, 3, 4] = 1          # an isolated positive event
+    tgt[0, 8, 2:12] = 3       # a one-pixel line of 3 negative events
+    tgt[1, 6, 10] = 40        # a strong blob
+    pred = np.zeros_like(tgt)
+    pred[1, 3, 5] = 0.7
+    pred[0, 8, 3:11] = 2.0
+    pred[1, 6, 9] = 30.0
+    return tgt, pred
+
+
+def test_faithful_loss_value_with_uint8_rounding_and_unblurred_term():
+    tgt, pred = _hand_example()
+    s = el.resolve_settings(EventsConfig(mode="faithful"))
+    T, P = torch.as_tensor(tgt), torch.as_tensor(pred)
+    blurred = {9: el.blurred_target(T, 9, s.sigma, s.quantize_target)}
+    got = el.event_loss_value(P, T, blurred, el.kernel_plan(s, 0, 10), s.weight,
+                              s.unblurred_weight, s.sigma)
+    bt = np.round(_np_blur(tgt, 9, 1.7))          # uint8 rounding of the blurred GT
+    bp = _np_blur(pred, 9, 1.7)                   # the prediction's blur stays float
+    want = 0.025 * (((tgt - pred) ** 2).sum() + ((bt - bp) ** 2).sum())
+    assert float(got) == pytest.approx(want, rel=1e-5)
+    # the isolated event rounds away (0.056 -> 0); the line of 3 survives at 1 (0.236*3 -> 1)
+    assert float(blurred[9][1, 3, 4]) == 0.0 and bt[1, 3, 4] == 0
+    assert float(blurred[9][0, 8, 6]) == 1.0
+
+
+def test_paper_loss_blurred_float_only():
+    tgt, pred = _hand_example()
+    s = el.resolve_settings(EventsConfig(mode="paper"))
+    T, P = torch.as_tensor(tgt), torch.as_tensor(pred)
+    blurred = {9: el.blurred_target(T, 9, s.sigma, s.quantize_target)}
+    got = el.event_loss_value(P, T, blurred, el.kernel_plan(s, 0, 10), s.weight,
+                              s.unblurred_weight, s.sigma)
+    want = 0.025 * ((_np_blur(tgt, 9, 1.7) - _np_blur(pred, 9, 1.7)) ** 2).sum()
+    assert float(got) == pytest.approx(want, rel=1e-5)
+    # a perfect prediction costs 0 in paper mode but not in faithful mode (quantised target)
+    zero = el.event_loss_value(T, T, blurred, el.kernel_plan(s, 0, 10), s.weight, 0.0, s.sigma)
+    assert float(zero) == pytest.approx(0.0, abs=1e-6)
+    f = el.resolve_settings(EventsConfig(mode="faithful"))
+    fb = {9: el.blurred_target(T, 9, f.sigma, True)}
+    assert float(el.event_loss_value(T, T, fb, [(9, 1.0)], f.weight, f.unblurred_weight,
+                                     f.sigma)) > 0.1
+
+
+def test_loss_gradient_matches_finite_differences():
+    tgt, pred = _hand_example()
+    T = torch.as_tensor(tgt, dtype=torch.float64)
+    P = torch.as_tensor(pred, dtype=torch.float64).requires_grad_(True)
+    blurred = {5: el.blurred_target(T, 5, None, False).double()}
+
+    def f(p):
+        return el.event_loss_value(p, T, blurred, [(5, 1.0)], 0.025, 0.3, None)
+
+    assert torch.autograd.gradcheck(f, (P,), eps=1e-6, atol=1e-6)
+
+
+def test_downsampling_area_keeps_totals_nearest_drops():
+    rng = np.random.default_rng(1)
+    ev = torch.as_tensor(rng.integers(0, 3, (2, 48, 64)).astype(np.int32))
+    a = el.downsample_events(ev, 7, 9, "area")
+    assert a.shape == (2, 7, 9) and a.dtype == torch.float32
+    assert float(a.sum()) == pytest.approx(float(ev.sum()), rel=1e-5)
+    n = el.downsample_events(ev, 7, 9, "nearest")
+    assert float(n.sum()) < 0.1 * float(ev.sum())
+    img = torch.rand(3, 48, 64)
+    m = el.downsample_image(img, 7, 9, "area")
+    assert float(m.mean()) == pytest.approx(float(img.mean()), rel=1e-4)
+
+
+def test_pose_deviation_units():
+    a = torch.eye(4)
+    b = torch.eye(4)
+    b[0, 3] = 0.02  # 2 cm
+    assert float(el.pose_deviation(b, a)) == pytest.approx(4.0, rel=1e-4)
+    th = np.radians(1.0)
+    c = torch.eye(4)
+    c[:3, :3] = torch.as_tensor([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    assert float(el.pose_deviation(c, a)) == pytest.approx(1.0, rel=1e-3)
+
+
+def test_log_intensity_target_inverts_the_analytic_model():
+    from evennicer.events.generators import AnalyticEventGenerator
+
+    rng = np.random.default_rng(2)
+    ref = torch.as_tensor(rng.uniform(0.1, 0.9, (5, 3)), dtype=torch.float32)
+    cur = (ref * torch.as_tensor(rng.uniform(0.6, 1.5, (5, 1)), dtype=torch.float32)).clamp(0, 1)
+    gen = AnalyticEventGenerator(0.1)
+    e = gen(ref.T.reshape(1, 3, 1, 5), cur.T.reshape(1, 3, 1, 5))[0, :, 0]  # (2, 5) float counts
+    got = el.log_intensity_target(el.log_gray_rgb(ref), e, 0.1)
+    np.testing.assert_allclose(got.numpy(), el.log_gray_rgb(cur).numpy(), atol=1e-5)
