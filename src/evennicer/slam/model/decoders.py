@@ -89,20 +89,39 @@ class MLP(nn.Module):
                for i in range(n_blocks - 1)])
         self.output_linear = dense(hidden, out_dim, "linear", generator)
 
-    def feature_terms(self, c: torch.Tensor) -> list[torch.Tensor]:
-        """[fc_c[i](c) for i] as one matmul; each (N, hidden)."""
+    def feature_terms(self, c: torch.Tensor | tuple[torch.Tensor, ...]) -> list[torch.Tensor]:
+        """[fc_c[i](c) for i] as one matmul; each (N, hidden). ``c`` may be given as a tuple of
+        parts whose concatenation is the feature (the fine decoder's [fine, middle]): each part
+        meets its slice of the weights, which saves materialising the concatenation."""
         w = torch.cat([m.weight for m in self.fc_c], 0)
         b = torch.cat([m.bias for m in self.fc_c], 0)
-        return list(F.linear(c, w, b).split(self.fc_c[0].out_features, -1))
+        if isinstance(c, torch.Tensor):
+            out = F.linear(c, w, b)
+        else:
+            out, a = None, 0
+            for part in c:
+                k = part.shape[-1]
+                t = F.linear(part, w[:, a:a + k])
+                out = t if out is None else out + t
+                a += k
+            out = out + b
+        return list(out.split(self.fc_c[0].out_features, -1))
 
-    def forward(self, p: torch.Tensor, c: torch.Tensor, emb: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, p: torch.Tensor, c: torch.Tensor | tuple[torch.Tensor, ...],
+                emb: torch.Tensor | None = None) -> torch.Tensor:
+        """p (N, 3) world, c (N, c_dim) or a tuple of parts, emb: precomputed gamma(p)."""
         e = self.embedder(p) if emb is None else emb
         cc = self.feature_terms(c)
         h = e
+        skip = False
         for i, layer in enumerate(self.pts_linears):
-            h = F.relu(layer(h)) + cc[i]
-            if i in SKIPS:
-                h = torch.cat([e, h], -1)
+            if skip:  # layer([e, h]) without materialising the concatenation
+                k = e.shape[-1]
+                h = F.linear(e, layer.weight[:, :k]) + F.linear(h, layer.weight[:, k:], layer.bias)
+            else:
+                h = layer(h)
+            h = F.relu(h) + cc[i]
+            skip = i in SKIPS
         return self.output_linear(h)
 
 

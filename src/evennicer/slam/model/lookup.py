@@ -115,6 +115,65 @@ def _fwd(g, dims, p, out, base, frac, dscale):
 
 
 @njit(fastmath=True, cache=True)
+def _fwd_jac(g, dims, p, out, base, frac, jac):
+    """Forward plus the Jacobian jac (N, C, 3) of every output w.r.t. the normalised point, from
+    the same 8 corner loads (so the point backward is a cheap contraction)."""
+    d, h, w, c = dims[0], dims[1], dims[2], dims[3]
+    sx = c
+    sy = w * c
+    sz = h * w * c
+    for n in range(p.shape[0]):
+        ix, fx, gx = _axis(p[n, 0], w)
+        iy, fy, gy = _axis(p[n, 1], h)
+        iz, fz, gz = _axis(p[n, 2], d)
+        b = iz * sz + iy * sy + ix * sx
+        base[n] = b
+        frac[n, 0] = fx
+        frac[n, 1] = fy
+        frac[n, 2] = fz
+        ay, az = 1.0 - fy, 1.0 - fz
+        for k in range(c):
+            v000 = g[b + k]
+            v100 = g[b + sx + k]
+            v010 = g[b + sy + k]
+            v110 = g[b + sx + sy + k]
+            v001 = g[b + sz + k]
+            v101 = g[b + sx + sz + k]
+            v011 = g[b + sy + sz + k]
+            v111 = g[b + sx + sy + sz + k]
+            # interpolate along x, then y, then z
+            c00 = v000 + fx * (v100 - v000)
+            c10 = v010 + fx * (v110 - v010)
+            c01 = v001 + fx * (v101 - v001)
+            c11 = v011 + fx * (v111 - v011)
+            c0 = c00 + fy * (c10 - c00)
+            c1 = c01 + fy * (c11 - c01)
+            out[n, k] = c0 + fz * (c1 - c0)
+            jac[n, k, 2] = (c1 - c0) * gz
+            d0 = ay * (v100 - v000) + fy * (v110 - v010)
+            d1 = ay * (v101 - v001) + fy * (v111 - v011)
+            jac[n, k, 0] = (az * d0 + fz * d1) * gx
+            jac[n, k, 1] = (az * (c10 - c00) + fz * (c11 - c01)) * gy
+
+
+@njit(fastmath=True, cache=True)
+def _contract_jac(go, jac, gp):
+    """gp[n] = sum_k go[n, k] * jac[n, k, :]."""
+    for n in range(go.shape[0]):
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for k in range(go.shape[1]):
+            o = go[n, k]
+            tx += o * jac[n, k, 0]
+            ty += o * jac[n, k, 1]
+            tz += o * jac[n, k, 2]
+        gp[n, 0] = tx
+        gp[n, 1] = ty
+        gp[n, 2] = tz
+
+
+@njit(fastmath=True, cache=True)
 def _bwd_points(g, dims, go, base, frac, dscale, gp):
     h, w, c = dims[1], dims[2], dims[3]
     sx = c
@@ -201,16 +260,20 @@ class _NumbaTrilinear(torch.autograd.Function):
         frac = np.empty((n, 3), dtype=g.dtype)
         dscale = np.empty((n, 3), dtype=g.dtype)
         dims = np.array([d, h, w, c], dtype=np.int64)
-        if n:
+        jac = None
+        if n and p_nor.requires_grad:
+            jac = np.empty((n, c, 3), dtype=g.dtype)
+            _fwd_jac(g, dims, p, out, base, frac, jac)
+        elif n:
             _fwd(g, dims, p, out, base, frac, dscale)
         ctx.save_for_backward(grid)
-        ctx.extra = (dims, base, frac, dscale, p_nor.dtype)
+        ctx.extra = (dims, base, frac, dscale, jac, p_nor.dtype)
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         (grid,) = ctx.saved_tensors
-        dims, base, frac, dscale, p_dtype = ctx.extra
+        dims, base, frac, dscale, jac, p_dtype = ctx.extra
         go = _np(grad_out.to(grid.dtype))
         g_grid = g_pts = None
         n = go.shape[0]
@@ -221,7 +284,9 @@ class _NumbaTrilinear(torch.autograd.Function):
             g_grid = torch.from_numpy(gg).view(grid.shape)
         if ctx.needs_input_grad[1]:
             gp = np.empty((n, 3), dtype=go.dtype)
-            if n:
+            if n and jac is not None:
+                _contract_jac(go, jac, gp)
+            elif n:
                 _bwd_points(_np(grid).reshape(-1), dims, go, base, frac, dscale, gp)
             g_pts = torch.from_numpy(gp).to(p_dtype)
         return g_grid, g_pts

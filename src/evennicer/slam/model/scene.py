@@ -137,7 +137,7 @@ class SceneModel(nn.Module):
             embs = _embed_all(mlps, points)
             occ = dec.middle(points, f_mid, embs[0])
             if f_fine is not None:
-                occ = occ + dec.fine(points, torch.cat([f_fine, f_mid.detach()], -1), embs[1])
+                occ = occ + dec.fine(points, (f_fine, f_mid.detach()), embs[1])
             rgb = dec.color(points, f_col, embs[2])[:, :3].to(dtype) if f_col is not None else zeros3
         return self._mask_outside(points, occ.to(dtype).squeeze(-1)), rgb
 
@@ -159,13 +159,8 @@ class SceneModel(nn.Module):
 
 
 def _embed_all(mlps: list, points: torch.Tensor) -> list[torch.Tensor]:
-    """The positional embeddings of several decoders in one matmul when all are Fourier."""
-    from .decoders import FourierEmbedding
-
-    if all(isinstance(m.embedder, FourierEmbedding) for m in mlps) and len(mlps) > 1:
-        bs = [m.embedder._B for m in mlps]
-        e = torch.sin(points @ torch.cat(bs, 1))
-        return list(e.split([b.shape[1] for b in bs], -1))
+    """The positional embeddings of the decoders (each contiguous: the strided split of one
+    shared matmul measured slower in the matmuls that follow)."""
     return [m.embedder(points) for m in mlps]
 
 

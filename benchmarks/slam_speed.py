@@ -1,0 +1,112 @@
+"""SLAM model speed: ms per tracking iteration (200 rays x 48 samples, forward + backward to the
+pose, frozen map) and per mapping iteration (1000 rays, colour stage, backward to the grids and
+the colour decoder), points/s, for both lookup backends, float32 and bf16 autocast.
+
+Default sizes: Replica room0 bound, grids 0.32 / 0.16 / 0.16 m x 32 channels, NICE decoders.
+
+    python benchmarks/slam_speed.py [--iters 20] [--threads 1,2] [--backends numba,grid_sample]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import torch
+
+from evennicer.config.schema import DecodersConfig, GridConfig, RenderingConfig
+from evennicer.geometry import PinholeCamera, camera_rays
+from evennicer.slam.model import SceneModel, scene_bound
+from evennicer.slam.render import render_rays
+
+ROOM0 = [[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]]
+
+
+def setup(backend: str):
+    gcfg = GridConfig(bound=ROOM0, lookup=backend)
+    model = SceneModel(gcfg, DecodersConfig(), scene_bound(gcfg), seed=0)
+    cam = PinholeCamera(680, 1200, 600.0, 600.0, 599.5, 339.5)
+    c2w = torch.eye(4)
+    c2w[:3, 3] = torch.tensor([2.0, 1.0, 0.0])
+    return model, cam, c2w
+
+
+def rays(cam, n, gen):
+    u = torch.randint(0, cam.width, (n,), generator=gen).float()
+    v = torch.randint(0, cam.height, (n,), generator=gen).float()
+    depth = torch.rand(n, generator=gen) * 3 + 0.5
+    return u, v, depth
+
+
+def time_it(fn, iters: int) -> tuple[float, float]:
+    for _ in range(3):
+        fn()
+    wall, cpu = [], []
+    for _ in range(iters):
+        t, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall) * 1e3, statistics.median(cpu) * 1e3
+
+
+def bench(backend: str, bf16: bool, iters: int) -> dict:
+    model, cam, c2w = setup(backend)
+    cfg = RenderingConfig(autocast_bf16=bf16)
+    gen = torch.Generator().manual_seed(0)
+    u, v, depth = rays(cam, 200, gen)
+
+    def track():
+        with model.frozen():
+            pose = c2w.clone().requires_grad_()
+            o, d = camera_rays(cam, pose, u, v)
+            out = render_rays(model, o, d, depth, cfg)
+            loss = ((out.depth - depth).abs() / (out.depth_var.detach().sqrt() + 1e-10)).sum() \
+                + 0.5 * out.rgb.abs().sum()
+            loss.backward()
+
+    um, vm, dm = rays(cam, 1000, gen)
+    params = [model.grids[n] for n in ("middle", "fine", "color")] + model.decoder_parameters("color")
+    for p in model.decoder_parameters("middle") + model.decoder_parameters("fine"):
+        p.requires_grad_(False)
+
+    def mapping():
+        for p in params:
+            p.grad = None
+        o, d = camera_rays(cam, c2w, um, vm)
+        out = render_rays(model, o, d, dm, cfg, stage="color")
+        loss = (out.depth - dm).abs().sum() + 0.2 * out.rgb.abs().sum()
+        loss.backward()
+
+    tw, tc = time_it(track, iters)
+    mw, mc = time_it(mapping, max(3, iters // 2))
+    return {"track_ms": tw, "track_cpu_ms": tc, "map_ms": mw, "map_cpu_ms": mc,
+            "track_pts_s": 200 * 48 / (tw / 1e3), "map_pts_s": 1000 * 48 / (mw / 1e3)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iters", type=int, default=20)
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--backends", default="numba,grid_sample")
+    ap.add_argument("--bf16", default="0,1", help="0 = float32, 1 = bf16 autocast of the MLPs")
+    args = ap.parse_args()
+    print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
+          f"{tuple(round(x, 2) for x in os.getloadavg())}")
+    print(f"{'threads':>7} {'backend':>11} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7} {'pts/s':>9} | "
+          f"{'map ms':>7} {'(cpu)':>7} {'pts/s':>9}")
+    for nt in (int(x) for x in args.threads.split(",")):
+        torch.set_num_threads(nt)
+        for backend in args.backends.split(","):
+            for bf in (x == "1" for x in args.bf16.split(",")):
+                r = bench(backend, bf, args.iters)
+                print(f"{nt:>7} {backend:>11} {'bf16' if bf else 'fp32':>5} | {r['track_ms']:8.1f} "
+                      f"{r['track_cpu_ms']:7.1f} {r['track_pts_s']:9.3g} | {r['map_ms']:7.1f} "
+                      f"{r['map_cpu_ms']:7.1f} {r['map_pts_s']:9.3g}", flush=True)
+    print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
