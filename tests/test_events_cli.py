@@ -108,3 +108,29 @@ def test_events_cli_on_generated_synthetic_scene(tmp_path, capsys):
     ds = attach_events(SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(root))))
     f = ds[3]
     np.testing.assert_array_equal(f.events, imgs[3])
+
+
+def test_events_cli_on_real_tum_slice_and_attach_raw(tum_slice, tmp_path, capsys):
+    out = tmp_path / "ev"
+    rc = main(["events", str(tum_slice), "--out", str(out), "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["kind"] == "tum" and res["frames"] == 12 and (res["height"], res["width"]) == (480, 640)
+    assert res["events"] > 1000
+    from evennicer.config import load_config
+    from evennicer.data import open_dataset
+    from evennicer.events.io import attach_events
+
+    cfg = load_config("tum/fr1_rpy", [f"data.path={tum_slice}"])
+    ds = attach_events(open_dataset(cfg.camera, cfg.data), out / "events.h5")
+    imgs = EventImages(out / "event_images.h5")
+    ts = list(imgs.timestamps)
+    assert ds[0].events.sum() == 0
+    # a TUM frame keeps its rgb.txt timestamp, so the raw events of (t_{i-1}, t_i] match the
+    # stored image of that interval up to microsecond rounding at the ends
+    k = ts.index(ds.timestamps[2])
+    assert ts.index(ds.timestamps[1]) == k - 1
+    e = ds.crop_edge
+    ref = imgs[k][:, e:480 - e, e:640 - e]
+    assert ds[2].events.shape == (2, ds.camera.height, ds.camera.width) == ref.shape
+    assert abs(int(ds[2].events.sum()) - int(ref.sum())) <= 0.001 * ref.sum() + 5

@@ -237,10 +237,11 @@ def _h5_kwargs(compression: str | None) -> dict:
 
 
 def write_events_h5(path: str | Path, events: Events, height: int, width: int, *,
-                    compression: str | None = "gzip", t_offset_us: int = 0,
+                    compression: str | None = "gzip", t_offset_us: int | None = None,
                     attrs: dict[str, Any] | None = None) -> Path:
     """Write events in the DSEC layout, atomically: ``events/x`` uint16, ``events/y`` uint16,
-    ``events/t`` int64 us relative to ``t_offset`` (int64 us), ``events/p`` uint8 (1 = positive),
+    ``events/t`` int64 us relative to ``t_offset`` (int64 us; default: the first event's time, so
+    epoch timestamps such as TUM's stay small), ``events/p`` uint8 (1 = positive),
     ``ms_to_idx`` uint64 (first event at or after each millisecond), root attributes ``height``,
     ``width`` and ``attrs``."""
     with EventStreamWriter(path, height, width, compression=compression, t_offset_us=t_offset_us,
@@ -254,7 +255,8 @@ class EventStreamWriter:
     Written to a temporary file and renamed on a clean ``close()``; an exception leaves nothing."""
 
     def __init__(self, path: str | Path, height: int, width: int, *, compression: str | None = "gzip",
-                 t_offset_us: int = 0, attrs: dict[str, Any] | None = None, chunk: int = 1 << 18):
+                 t_offset_us: int | None = None, attrs: dict[str, Any] | None = None,
+                 chunk: int = 1 << 18):
         import h5py
 
         self.path = Path(path)
@@ -265,12 +267,11 @@ class EventStreamWriter:
         g = self.f.create_group("events")
         self.ds = {k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(chunk,), **kw)
                    for k, dt in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.uint8))}
-        self.f.create_dataset("t_offset", data=np.int64(t_offset_us))
         self.f.attrs["height"] = int(height)
         self.f.attrs["width"] = int(width)
         for k, v in (attrs or {}).items():
             self.f.attrs[k] = v
-        self.t_offset = int(t_offset_us)
+        self.t_offset = None if t_offset_us is None else int(t_offset_us)
         self.n = 0
         self.last_t = None
         self._ms: list[np.ndarray] = []
@@ -280,7 +281,10 @@ class EventStreamWriter:
         m = len(ev)
         if m == 0:
             return
-        t_rel = np.rint(ev.t * 1e6).astype(np.int64) - self.t_offset
+        t_us = np.rint(ev.t * 1e6).astype(np.int64)
+        if self.t_offset is None:
+            self.t_offset = int(t_us[0])
+        t_rel = t_us - self.t_offset
         if (self.last_t is not None and t_rel[0] < self.last_t) or np.any(np.diff(t_rel) < 0):
             raise DataError(f"{self.path}: events appended out of time order")
         if t_rel[0] < 0:
@@ -301,6 +305,7 @@ class EventStreamWriter:
         tail = np.array([self.n], dtype=np.int64)  # the millisecond after the last event
         ms = np.concatenate(self._ms + [tail]) if self._ms else tail
         self.f.create_dataset("ms_to_idx", data=ms.astype(np.uint64))
+        self.f.create_dataset("t_offset", data=np.int64(self.t_offset or 0))
         self.f.close()
         self._stack.close()
 

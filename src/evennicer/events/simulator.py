@@ -603,6 +603,8 @@ def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str) -> dict[str, An
                          f"{cfg.max_log_step:g} C between samples, at most {cfg.max_samples} per interval")
     else:
         sampling = "frames; log intensity linear in time between frames (no extra samples needed)"
+        if cfg.upsample > 0:
+            sampling += f"; upsample {cfg.upsample} has no effect here (the same linear model)"
     return {"mode": mode, "sampling": sampling, "source": source, "c_pos": cfg.c_pos,
             "c_neg": cfg.c_neg, "refractory": cfg.refractory, "log_eps": cfg.log_eps,
             "sigma_c": cfg.sigma_c, "shot_noise_rate": cfg.shot_noise_rate,
