@@ -112,16 +112,17 @@ def test_events_cli_on_generated_synthetic_scene(tmp_path, capsys):
 
 def test_events_cli_on_real_tum_slice_and_attach_raw(tum_slice, tmp_path, capsys):
     out = tmp_path / "ev"
-    rc = main(["events", str(tum_slice), "--out", str(out), "--json"])
+    rc = main(["events", str(tum_slice), "--out", str(out), "--json", "--num-frames", "4"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["kind"] == "tum" and res["frames"] == 12 and (res["height"], res["width"]) == (480, 640)
+    assert res["kind"] == "tum" and res["frames"] == 4 and (res["height"], res["width"]) == (480, 640)
     assert res["events"] > 1000
     from evennicer.config import load_config
     from evennicer.data import open_dataset
     from evennicer.events.io import attach_events
 
     cfg = load_config("tum/fr1_rpy", [f"data.path={tum_slice}"])
+    cfg.data.num_frames = 4
     ds = attach_events(open_dataset(cfg.camera, cfg.data), out / "events.h5")
     imgs = EventImages(out / "event_images.h5")
     ts = list(imgs.timestamps)

@@ -32,6 +32,8 @@ def configure(p) -> None:
                         "sets simulator.upsample)")
     p.add_argument("--source", choices=("auto", "scene", "frames"), default="auto",
                    help="auto: re-render a synthetic scene, else read the frames")
+    p.add_argument("--num-frames", type=int, default=None, metavar="N",
+                   help="only the first N frames (default: all)")
     p.add_argument("--png", action="store_true", help="also write the authors' PNG event images")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_config_args(p)
@@ -122,6 +124,8 @@ def main(args) -> int:
         if args.upsample < 0:
             raise DataError(f"--upsample: expected K >= 0, got {args.upsample}")
         sim.upsample = int(args.upsample)
+    if args.num_frames is not None and args.num_frames < 1:
+        raise DataError(f"--num-frames: expected N >= 1, got {args.num_frames}")
     root = Path(args.dataset)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder is missing")
@@ -149,13 +153,14 @@ def main(args) -> int:
         from ..data.replica import read_meta
 
         meta = read_meta(root)
-        ts = np.asarray(scene.timestamps, dtype=np.float64)
+        ts = np.asarray(scene.timestamps, dtype=np.float64)[: args.num_frames]
         cam = scene.camera
         h, w = cam.height, cam.width
         it = iter_scene_events(scene, cam, ts, sim, args.mode, supersample=int(meta.get("supersample", 2)))
         kind, source = "synthetic", "scene"
     else:
         files, ts, kind = _frame_list(root)
+        files, ts = files[: args.num_frames], ts[: args.num_frames]
         first = read_rgb(files[0])
         h, w = first.shape[:2]
 
