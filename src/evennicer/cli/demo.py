@@ -1,0 +1,199 @@
+"""``evennicer demo``: the whole pipeline on one synthetic scene, in a few minutes on a CPU.
+
+1. generate the default synthetic scene (cached under ``--cache``) and simulate its events;
+2. run NICE-SLAM with every frame RGB-D (τ = 1), NICE-SLAM with RGB-D every 5th frame (τ = 5), and
+   EvenNICER-SLAM at τ = 5 (events every frame);
+3. evaluate the three runs and print one table (ATE, F(n), completion ratio, seconds), and write
+   ``table.md``, ``results.json`` and ``trajectories.png`` into ``--out``.
+
+The steps are the benchmark's job steps (:mod:`evennicer.bench.jobs`), so a demo run directory is an
+ordinary run directory (``evennicer eval`` and ``evennicer run RUN/config.yaml`` work on it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..errors import EvennicerError, RunError
+from .common import add_output_args, emit
+
+# (scene, runs) per size. Frames / resolution / iterations are chosen so that the whole demo takes
+# a few minutes on 2 CPU cores; the measured time is in docs/benchmarks.md.
+SIZES = {
+    "default": {
+        "synth": {"preset": "room0", "frames": 60, "width": 160, "height": 90, "seed": 0, "speed": 2.0},
+        "config": "synthetic/demo",
+    },
+    "tiny": {
+        "synth": {"preset": "room0", "frames": 16, "width": 64, "height": 48, "seed": 0, "speed": 2.0},
+        "config": "synthetic/tiny",
+    },
+}
+METHODS = (  # name, tau, events
+    ("NICE-SLAM", 1, False),
+    ("NICE-SLAM", 5, False),
+    ("EvenNICER-SLAM", 5, True),
+)
+EVAL_SET = {
+    "default": ["eval.mesh_samples=50000", "eval.depth_views=20", "eval.depth_view_size=64",
+                "eval.psnr_frames=3"],
+    "tiny": ["eval.mesh_samples=5000", "eval.depth_views=3", "eval.depth_view_size=32",
+             "eval.psnr_frames=1"],
+}
+
+
+def configure(p) -> None:
+    p.add_argument("--out", default="evennicer-demo", help="output folder (default ./evennicer-demo)")
+    p.add_argument("--cache", default=None,
+                   help="where the generated scene is kept (default $XDG_CACHE_HOME/evennicer or "
+                        "~/.cache/evennicer)")
+    p.add_argument("--tiny", action="store_true", help="a 64x48, 16-frame version (seconds; for CI)")
+    p.add_argument("--force", action="store_true", help="redo runs whose results exist in --out")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override passed to every run, e.g. --set device=cpu (repeatable)")
+    add_output_args(p)
+
+
+def cache_dir(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "evennicer"
+
+
+def scene_name(s: dict) -> str:
+    return f"{s['preset']}_{s['width']}x{s['height']}_{s['frames']}f_speed{s['speed']}_seed{s['seed']}"
+
+
+def main(args) -> int:
+    import shutil
+
+    from ..bench.jobs import default_commands, prepare_scene, run_job
+    from ..config import load_config
+
+    size = "tiny" if args.tiny else "default"
+    spec = SIZES[size]
+    load_config(spec["config"], args.overrides)  # fail early, with one line, on a bad --set
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"{out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    say = (lambda s: None) if (args.quiet or args.json) else (lambda s: print(s, flush=True))
+    cmds = default_commands()
+    t_start = time.time()
+
+    ddir = cache_dir(args.cache) / "scenes" / scene_name(spec["synth"])
+    say(f"[1/3] scene {spec['synth']['preset']} ({spec['synth']['width']}x{spec['synth']['height']}, "
+        f"{spec['synth']['frames']} frames) and its events -> {ddir}")
+    res = prepare_scene({"name": "demo", "dataset_dir": str(ddir), "synth": spec["synth"], "events": True,
+                         "commands": cmds, "log": str(out / "logs" / "scene.log"), "timeout": None})
+    if not res["ok"]:
+        raise EvennicerError(f"demo: {res['error']} (log: {out / 'logs' / 'scene.log'})")
+
+    rows = []
+    for k, (name, tau, events) in enumerate(METHODS):
+        rd = out / f"{'evennicer' if events else 'nice'}_tau{tau}"
+        if args.force and rd.exists():
+            shutil.rmtree(rd)
+        say(f"[2/3] run {k + 1}/{len(METHODS)}: {name} at tau = {tau} -> {rd}")
+        overrides = [f"data.path={ddir}", "data.dataset=synthetic", f"events.rgbd_every={tau}",
+                     "mapping.every_frame=5",
+                     f"events.enabled={'true' if events else 'false'}"] + list(args.overrides)
+        job = {"run_dir": str(rd), "config": spec["config"], "overrides": overrides,
+               "eval_args": [], "eval_overrides": EVAL_SET[size]}
+        t0 = time.time()
+        log = out / "logs" / f"{rd.name}.log"
+        r = run_job({"id": name, "job": job, "commands": cmds, "log": str(log), "timeout": None})
+        if not r["ok"]:
+            raise EvennicerError(f"demo: {name} tau={tau}: {r['error']} (log: {log})")
+        m = json.loads((rd / "metrics.json").read_text())
+        summ = json.loads((rd / "summary.json").read_text())
+        rows.append({
+            "method": name, "tau": tau, "run_dir": str(rd), "status": summ.get("status"),
+            "failed_at": summ.get("failed_at"), "ate_rmse_cm": m.get("ate_rmse_cm"),
+            "completion_ratio_pct": (m.get("mesh") or {}).get("completion_ratio_pct"),
+            "seconds": summ.get("seconds", time.time() - t0),
+        })
+    say("[3/3] results")
+    table = format_table(rows)
+    traj_png = plot_trajectories(out / "trajectories.png", rows)
+    from ..runs import atomic_write_json, atomic_write_text
+
+    atomic_write_text(out / "table.md", table + "\n")
+    total = time.time() - t_start
+    result = {"scene": str(ddir), "rows": rows, "table": str(out / "table.md"),
+              "trajectories": str(traj_png) if traj_png else None, "seconds_total": total}
+    atomic_write_json(out / "results.json", result)
+    if args.json:
+        emit(args, result)
+    elif not args.quiet:
+        print()
+        print(table)
+        print()
+        print(f"total {total:.0f} s. Runs (trajectory, mesh.ply, metrics.json, report.md, plots/): "
+              + ", ".join(r["run_dir"] for r in rows))
+        if traj_png:
+            print(f"trajectories: {traj_png}")
+    return 0
+
+
+def _fmt(x, nd=2) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def format_table(rows: list[dict]) -> str:
+    """One Markdown table: method, τ, ATE RMSE [cm] or F(n), completion ratio, seconds."""
+    lines = ["| method | tau | ATE RMSE [cm] | F(n) | Comp. ratio [%] | seconds |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lost = r["status"] == "lost"
+        fn = f"F({r['failed_at']})" if lost else "-"
+        lines.append(f"| {r['method']} | {r['tau']} | {_fmt(r['ate_rmse_cm'])} | {fn} | "
+                     f"{_fmt(r['completion_ratio_pct'], 1)} | {_fmt(r['seconds'], 0)} |")
+    return "\n".join(lines)
+
+
+def plot_trajectories(path: Path, rows: list[dict]) -> Path | None:
+    """Top-down view of the ground truth and the three estimated trajectories."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..eval.plots import top_down_axes
+    from ..runs import atomic_path
+    data = []
+    for r in rows:
+        p = Path(r["run_dir"]) / "traj.npz"
+        if not p.is_file():
+            continue
+        z = np.load(p)
+        data.append((r, z["est"][:, :3, 3], z["gt"][:, :3, 3] if "gt" in z.files else None))
+    gts = [g for _, _, g in data if g is not None]
+    if not data or not gts:
+        return None
+    gt = max(gts, key=len)
+    a, b = top_down_axes(None, gt)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(gt[:, a], gt[:, b], "k-", lw=2.5, label="ground truth")
+    for (r, est, _), style in zip(data, ("C0-", "C3--", "C2-")):
+        lab = f"{r['method']} tau={r['tau']}" + (f" F({r['failed_at']})" if r["status"] == "lost" else "")
+        ax.plot(est[:, a], est[:, b], style, lw=1.5, label=lab)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(f"axis {a} [m]")
+    ax.set_ylabel(f"axis {b} [m]")
+    ax.legend(fontsize=8)
+    ax.set_title("evennicer demo: top-down trajectories")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(1)
