@@ -79,6 +79,23 @@ def test_events_cli_pairs_and_pngs(tmp_path, capsys):
         np.testing.assert_array_equal(read_event_png(pngs[i - 1]), np.minimum(expect, 255))
 
 
+def test_events_cli_pairs_esim_py_exact(tmp_path, capsys):
+    from evennicer.events.simulator import esim_py_log_image, esim_py_pair
+
+    frames = replica_folder(tmp_path / "seq", n=3)
+    out = tmp_path / "ev"
+    assert main(["events", str(tmp_path / "seq"), "--mode", "pairs", "--esim-py", "--out", str(out),
+                 "--quiet"]) == 0
+    imgs = EventImages(out / "event_images.h5")
+    assert "esim_py" in imgs.attrs["sampling"]
+    for i in (1, 2):
+        bgr0 = cv2.cvtColor(frames[i - 1], cv2.COLOR_RGB2BGR)
+        bgr1 = cv2.cvtColor(frames[i], cv2.COLOR_RGB2BGR)
+        ev = esim_py_pair(esim_py_log_image(bgr0), esim_py_log_image(bgr1))
+        np.testing.assert_array_equal(imgs[i], ev.counts())
+    assert main(["events", str(tmp_path / "seq"), "--esim-py", "--out", str(out), "--force"]) == 2
+
+
 def test_events_cli_bad_dataset(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["events", str(tmp_path / "empty")]) == 2

@@ -34,6 +34,9 @@ def configure(p) -> None:
                    help="auto: re-render a synthetic scene, else read the frames")
     p.add_argument("--num-frames", type=int, default=None, metavar="N",
                    help="only the first N frames (default: all)")
+    p.add_argument("--esim-py", action="store_true",
+                   help="with --mode pairs on frame files: reproduce esim_py exactly (uint8 OpenCV "
+                        "gray, its shared-buffer refractory quirk) instead of the closed form")
     p.add_argument("--png", action="store_true", help="also write the authors' PNG event images")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_config_args(p)
@@ -126,6 +129,8 @@ def main(args) -> int:
         sim.upsample = int(args.upsample)
     if args.num_frames is not None and args.num_frames < 1:
         raise DataError(f"--num-frames: expected N >= 1, got {args.num_frames}")
+    if args.esim_py and args.mode != "pairs":
+        raise DataError("--esim-py: only with --mode pairs (it reproduces the authors' per-pair use)")
     root = Path(args.dataset)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder is missing")
@@ -137,7 +142,9 @@ def main(args) -> int:
         raise RunError(f"{out}: {', '.join(existing)} exist already (use --force to overwrite)")
 
     scene = None
-    if args.source in ("auto", "scene") and (root / "meta.json").is_file():
+    if args.esim_py and args.source == "scene":
+        raise DataError("--esim-py: works on the frame files (--source frames), not on renders")
+    if args.source in ("auto", "scene") and (root / "meta.json").is_file() and not args.esim_py:
         try:
             from ..data.synth import load_scene
 
@@ -171,10 +178,10 @@ def main(args) -> int:
                                 f"is {w}x{h}")
             return img
 
-        it = iter_frames_events(frame, ts, sim, args.mode)
+        it = iter_frames_events(frame, ts, sim, args.mode, esim_py=args.esim_py)
         source = "frames"
     n = len(ts)
-    attrs = sampling_attrs(sim, args.mode, source)
+    attrs = sampling_attrs(sim, args.mode, source, esim_py=args.esim_py)
     attrs["dataset"] = str(root)
     preview_ids = [0]
     if n > 1:

@@ -141,14 +141,15 @@ def log_intensity(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     return np.log(gray + np.float32(eps)).astype(np.float32)
 
 
-def esim_py_log_image(bgr: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """esim_py's preprocessing of a decoded 8-bit BGR image (as cv2.imread gives it):
-    cvtColor(BGR2GRAY) with OpenCV's fixed-point rounding to uint8, /255 in float32, ln(+eps).
-    -> (H, W) float32. Use it to reproduce the authors' GT from JPEG files exactly."""
+def esim_py_log_image(img: np.ndarray, eps: float = 1e-3, *, rgb: bool = False) -> np.ndarray:
+    """esim_py's preprocessing of a decoded 8-bit image (BGR as cv2.imread gives it, or RGB with
+    ``rgb=True``): cvtColor to gray with OpenCV's fixed-point rounding to uint8, /255 in float32,
+    ln(+eps). -> (H, W) float32. Use it to reproduce the authors' GT from JPEG files exactly."""
     import cv2
 
-    a = np.asarray(bgr)
-    gray = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY) if a.ndim == 3 else a
+    a = np.asarray(img)
+    code = cv2.COLOR_RGB2GRAY if rgb else cv2.COLOR_BGR2GRAY
+    gray = cv2.cvtColor(a, code) if a.ndim == 3 else a
     g = gray.astype(np.float32) * np.float32(1.0 / 255.0)
     return np.log(g + np.float32(eps)).astype(np.float32)
 
@@ -593,9 +594,12 @@ class SimulationResult:
     attrs: dict[str, Any] = field(default_factory=dict)
 
 
-def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str) -> dict[str, Any]:
+def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str, esim_py: bool = False) -> dict[str, Any]:
     """Attributes that record how a sequence was simulated (stored in the HDF5 files)."""
-    if mode == "pairs":
+    if mode == "pairs" and esim_py:
+        sampling = ("pairs: each consecutive frame pair on its own, esim_py exactly (uint8 gray, "
+                    "shared-buffer refractory quirk, dt = 1/120 s)")
+    elif mode == "pairs":
         sampling = "pairs: each consecutive frame pair on its own (authors' ESIM use), closed form"
     elif source == "scene":
         sampling = (f"scene renders, fixed {cfg.upsample} samples per interval" if cfg.upsample > 0
@@ -612,17 +616,24 @@ def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str) -> dict[str, An
 
 
 def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.ndarray,
-                       cfg: SimulatorConfig, mode: str = "stream") -> Iterator[IntervalResult]:
+                       cfg: SimulatorConfig, mode: str = "stream", esim_py: bool = False
+                       ) -> Iterator[IntervalResult]:
     """Events of a real RGB sequence: ``frame_fn(i) -> (H, W, 3)`` RGB (uint8 or float).
 
     Stream mode treats log intensity as linear in time between frames, which is the simulator's
     own model, so no sub-frames are needed (an up-sampling factor would give the same events).
+    ``esim_py=True`` (pairs mode, uint8 frames): esim_py exactly, i.e. uint8-rounded OpenCV gray
+    and :func:`esim_py_pair` with its buffer-sharing quirk, at dt = 1/120 s as the authors' script.
     Yields one :class:`IntervalResult` per frame (entry 0: zeros)."""
     ts = np.asarray(timestamps, dtype=np.float64)
     L_prev = None
     sim = None
     for i in range(len(ts)):
-        L = log_intensity(frame_fn(i), cfg.log_eps)
+        img = frame_fn(i)
+        if esim_py and np.asarray(img).dtype == np.uint8:
+            L = esim_py_log_image(img, cfg.log_eps, rgb=True)
+        else:
+            L = log_intensity(img, cfg.log_eps)
         h, w = L.shape
         if i == 0:
             if mode == "stream":
@@ -632,7 +643,11 @@ def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.nda
             yield IntervalResult(0, Events.empty(h, w) if mode == "stream" else None,
                                  np.zeros((2, h, w), np.int32), 1)
             continue
-        if mode == "pairs":
+        if mode == "pairs" and esim_py:
+            c = esim_py_pair(L_prev, L, cfg.c_pos, cfg.c_neg, cfg.refractory, alias=True).counts()
+            L_prev = L
+            yield IntervalResult(i, None, c, 1)
+        elif mode == "pairs":
             c = pair_counts(L_prev, L, cfg.c_pos, cfg.c_neg, is_log=True)
             L_prev = L
             yield IntervalResult(i, None, c, 1)
