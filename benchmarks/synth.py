@@ -70,7 +70,7 @@ def main() -> int:
             f"render {args.width}x{args.height} supersample {k} "
             f"({k * k}{'+1' if k % 2 == 0 else ''} rays/px): "
             f"{mean_fps:.1f} frames/s (median {med_fps:.1f}); CPU {1000 * cpu:.0f} ms/frame "
-            f"(= {1 / cpu:.1f} frames/s per busy core); {_load()}"
+            f"(= {1 / cpu:.1f} frames per CPU-second); {_load()}"
         )
     dirs, _, buf = scene._dirs(scene.camera, 2)
     tc = []
