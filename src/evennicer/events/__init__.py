@@ -15,6 +15,8 @@ from .io import (
     EventImageWriter,
     EventStreamWriter,
     attach_events,
+    event_png_name,
+    list_event_pngs,
     read_event_png,
     read_events,
     write_event_images_h5,
@@ -25,7 +27,10 @@ from .io import (
 from .simulator import (
     Events,
     EventSimulator,
+    esim_py_log_image,
     esim_py_pair,
+    iter_frames_events,
+    iter_scene_events,
     log_intensity,
     pair_counts,
     simulate_sequence,
@@ -33,7 +38,8 @@ from .simulator import (
 
 __all__ = [
     "EventImageWriter", "EventImages", "EventSimulator", "EventStreamWriter", "Events", "area_mean",
-    "area_sum", "attach_events", "esim_py_pair", "gaussian_blur", "gaussian_blur_uint8",
+    "area_sum", "attach_events", "esim_py_log_image", "esim_py_pair", "event_png_name",
+    "iter_frames_events", "iter_scene_events", "list_event_pngs", "gaussian_blur", "gaussian_blur_uint8",
     "gaussian_kernel", "integrate", "integrate_windows", "log_intensity", "nearest_downsample",
     "pair_counts", "read_event_png", "read_events", "simulate_sequence", "write_event_images_h5",
     "write_event_png", "write_event_pngs", "write_events_h5",
