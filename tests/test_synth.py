@@ -268,6 +268,18 @@ def test_load_scene_rebuilds_exactly(tiny):
     assert b.camera == default_camera(W, H) and b.pose_at(0.2).shape == (4, 4)
 
 
+def test_load_scene_refuses_another_generator_version(tiny, tmp_path):
+    import shutil
+
+    d = tmp_path / "old"
+    shutil.copytree(tiny, d)
+    meta = json.loads((d / "meta.json").read_text())
+    meta["generator_version"] = "0"
+    (d / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="generator_version"):
+        load_scene(d)
+
+
 def test_existing_output_needs_force(tiny, tmp_path, capsys):
     before = sorted(p.name for p in tiny.iterdir())
     with pytest.raises(RunError, match="--force"):

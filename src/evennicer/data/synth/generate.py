@@ -33,7 +33,7 @@ from .presets import BARE, PRESETS, build_spec
 from .scene import Scene
 from .trajectory import FAST_FACTOR, REPLICA_SPEED, Trajectory, generate_trajectory, motion_stats
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"  # bump whenever geometry, textures or shading change (load_scene checks it)
 FPS = 30.0
 DEPTH_SCALE = 6553.5
 REPLICA_W, REPLICA_FX = 1200, 600.0
@@ -218,6 +218,12 @@ def load_scene(dataset_dir: str | Path) -> Scene:
             raise DataError(
                 f"{root / 'meta.json'}: key {key!r} is missing (not written by `evennicer synth`?)"
             )
+    version = str(meta.get("generator_version"))
+    if version != GENERATOR_VERSION:
+        raise DataError(
+            f"{root / 'meta.json'}: generator_version {version}, this evennicer renders version "
+            f"{GENERATOR_VERSION} (renders would not match the frames; regenerate: evennicer synth --force)"
+        )
     cam = camera_from_config(read_scene_camera(root))
     try:
         traj = Trajectory.from_dict(meta["trajectory"])
