@@ -319,6 +319,8 @@ def test_cli_force_replaces_and_interrupt_leaves_nothing(tmp_path, monkeypatch):
 def test_bad_arguments_are_one_line_errors(tmp_path):
     with pytest.raises(DataError, match="frames"):
         generate("room0", tmp_path / "a", frames=0)
+    with pytest.raises(DataError, match="seed"):
+        build_scene("room0", -1, frames=2)
     with pytest.raises(DataError, match="unknown scene"):
         generate("kitchen", tmp_path / "b", frames=2)
     with pytest.raises(DataError, match="meta.json"):

@@ -31,7 +31,14 @@ from ...geometry import PinholeCamera
 from ..io import write_depth_png, write_replica_traj
 from .presets import BARE, PRESETS, build_spec
 from .scene import Scene
-from .trajectory import FAST_FACTOR, REPLICA_SPEED, Trajectory, generate_trajectory, motion_stats
+from .trajectory import (
+    FAST_FACTOR,
+    REPLICA_SPEED,
+    Trajectory,
+    TrajectoryError,
+    generate_trajectory,
+    motion_stats,
+)
 
 GENERATOR_VERSION = "2"  # bump whenever geometry, textures or shading change (load_scene checks it)
 FPS = 30.0
@@ -64,10 +71,14 @@ def build_scene(
     """The scene of ``preset`` (or ``"bare"``) with its trajectory and camera, without writing."""
     if preset not in PRESETS and preset != BARE:
         raise DataError(f"unknown scene {preset!r} (expected one of: {', '.join(PRESETS)}, {BARE})")
+    _validate(frames, width, height, speed, seed)
     spec = build_spec(preset, seed)
     scene = Scene(spec)
     v = camera_speed(speed, fast)
-    traj = generate_trajectory(scene, frames, FPS, v, seed=(seed * 7919 + 17) & 0x7FFFFFFF)
+    try:
+        traj = generate_trajectory(scene, frames, FPS, v, seed=(seed * 7919 + 17) & 0x7FFFFFFF)
+    except TrajectoryError as e:
+        raise DataError(f"scene {preset} seed {seed}: {e}; try another --seed") from None
     scene.trajectory = traj
     scene.camera = default_camera(width, height)
     scene.timestamps = np.arange(frames, dtype=np.float64) / FPS
@@ -81,13 +92,17 @@ def _check_out(out: Path, force: bool) -> None:
         raise RunError(f"{out}: output folder exists and is not empty (use --force to overwrite)")
 
 
-def _validate(frames, width, height, speed) -> None:
+def _validate(frames, width, height, speed, seed=0, supersample=1) -> None:
     if int(frames) < 1:
         raise DataError(f"frames: expected a positive number of frames, got {frames}")
     if int(width) < 8 or int(height) < 8:
         raise DataError(f"width/height: expected at least 8 pixels, got {width}x{height}")
     if not float(speed) > 0:
         raise DataError(f"speed: expected a positive speed factor, got {speed}")
+    if int(seed) < 0:
+        raise DataError(f"seed: expected a non-negative integer, got {seed}")
+    if int(supersample) < 1:
+        raise DataError(f"supersample: expected at least 1 ray per pixel side, got {supersample}")
 
 
 def generate(
@@ -107,7 +122,7 @@ def generate(
 ) -> Path:
     """Generate the dataset of ``preset`` into ``out`` and return its folder."""
     out = Path(out)
-    _validate(frames, width, height, speed)
+    _validate(frames, width, height, speed, seed, supersample)
     _check_out(out, force)
     scene = build_scene(preset, seed, frames=frames, width=width, height=height, speed=speed, fast=fast)
     out.parent.mkdir(parents=True, exist_ok=True)
