@@ -77,6 +77,10 @@ def test_events_cli_pairs_and_pngs(tmp_path, capsys):
         expect = pair_counts(frames[i - 1], frames[i], c_pos=0.2, c_neg=0.1)
         np.testing.assert_array_equal(imgs[i], expect)
         np.testing.assert_array_equal(read_event_png(pngs[i - 1]), np.minimum(expect, 255))
+    (out / "png" / "seq_frame000009_000010.png").write_bytes(b"stale")
+    assert main(["events", str(tmp_path / "seq"), "--mode", "pairs", "--png", "--out", str(out), "--quiet",
+                 "--force"]) == 0
+    assert len(list_event_pngs(out / "png")) == 3
 
 
 def test_events_cli_pairs_esim_py_exact(tmp_path, capsys):

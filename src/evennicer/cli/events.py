@@ -191,6 +191,9 @@ def main(args) -> int:
     png_dir = out / "png"
     t_start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
+    if args.png and png_dir.is_dir():  # --force: no stale files from a longer earlier run
+        for old in png_dir.glob("*frame*.png"):
+            old.unlink()
     quiet = args.quiet or args.json
     with EventImageWriter(out / "event_images.h5", ts, h, w, attrs=attrs) as imgs:
         stream = EventStreamWriter(out / "events.h5", h, w, attrs=attrs) if args.mode == "stream" else None
