@@ -50,20 +50,20 @@ def test_presets_are_eight_and_deterministic():
 
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_generates(name, tmp_path):
-    out = generate(name, tmp_path / name, frames=4, width=32, height=24, seed=1, progress=False)
-    assert len(list((out / "results").glob("frame*.jpg"))) == 4
+    out = generate(name, tmp_path / name, frames=40, width=16, height=12, seed=1, progress=False)
+    assert len(list((out / "results").glob("frame*.jpg"))) == 40
     scene = load_scene(out)
     Wr, Dr, Hr = scene.room
     assert 4.0 <= Wr <= 8.0 and 4.0 <= Dr <= 8.0 and 2.5 <= Hr <= 3.0
     assert 5 <= len(scene.spec["objects"]) <= 15
     kinds = {p["kind"] for p in scene.spec["primitives"]}
     assert {"room", "box"} <= kinds
-    # a longer trajectory of the same scene stays inside, clear of every surface
-    traj = build_scene(name, seed=1, frames=300).trajectory
-    c = traj.centres(np.linspace(0, 10.0, 300))
+    # the camera stays inside, clear of every surface, and sees the room at a sensible distance
+    c = scene.trajectory.centres(np.linspace(0, scene.timestamps[-1], 200))
     assert scene.distance(c).min() >= 0.3
     assert not scene.inside_objects(c).any()
-    rgb, depth = scene.render(traj.pose_at(9.9), supersample=1)
+    cam = PinholeCamera(24, 32, 16.0, 16.0, 15.5, 11.5)
+    rgb, depth = scene.render(scene.pose_at(scene.timestamps[-1]), cam, supersample=1)
     assert depth.min() > 0.05 and depth.max() < 10.0  # representable in a uint16 PNG at 6553.5
     assert rgb.std() > 0.02
 

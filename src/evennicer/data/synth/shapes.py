@@ -16,21 +16,25 @@ coordinates and are merged, so each primitive is a closed 2-manifold.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 PART_CYL_SIDE, PART_CYL_BOTTOM, PART_CYL_TOP, PART_SPHERE = 6, 7, 8, 9
 SEG_EDGE = 0.04  # metres: angular tessellation of curved surfaces, independent of ``edge``
 
 
+@functools.lru_cache(maxsize=256)
 def _grid(n_a: int, n_b: int) -> np.ndarray:
     """Triangles (2 * n_a * n_b, 3) of an (n_a + 1) x (n_b + 1) vertex grid, index a * (n_b+1) + b,
-    counter-clockwise in the (a, b) plane."""
-    a, b = np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij")
-    i00 = (a * (n_b + 1) + b).ravel()
+    counter-clockwise in the (a, b) plane. Cached: treat as read-only."""
+    i00 = (np.arange(n_a)[:, None] * (n_b + 1) + np.arange(n_b)[None, :]).ravel()
     i10 = i00 + (n_b + 1)
     i01 = i00 + 1
     i11 = i10 + 1
-    return np.concatenate([np.stack([i00, i10, i11], 1), np.stack([i00, i11, i01], 1)])
+    out = np.concatenate([np.stack([i00, i10, i11], 1), np.stack([i00, i11, i01], 1)])
+    out.setflags(write=False)
+    return out
 
 
 def merge_vertices(
@@ -58,17 +62,14 @@ def box_mesh(size, edge: float = 0.08, inward: bool = False) -> tuple[np.ndarray
         for sign in (-1.0, 1.0):
             ga = np.linspace(-h[a_ax], h[a_ax], n[a_ax] + 1)
             gb = np.linspace(-h[b_ax], h[b_ax], n[b_ax] + 1)
-            A, B = np.meshgrid(ga, gb, indexing="ij")
-            v = np.zeros((A.size, 3))
-            v[:, a_ax] = A.ravel()
-            v[:, b_ax] = B.ravel()
+            v = np.empty(((n[a_ax] + 1) * (n[b_ax] + 1), 3))
+            v[:, a_ax] = np.repeat(ga, n[b_ax] + 1)
+            v[:, b_ax] = np.tile(gb, n[a_ax] + 1)
             v[:, axis] = sign * h[axis]
-            t = _grid(n[a_ax], n[b_ax])
-            # (a, b, axis) is a right-handed cyclic order for axis = 1 only when a=2, b=0; fix
-            # orientation by checking the normal of the first triangle against the outward axis.
-            e1 = v[t[0, 1]] - v[t[0, 0]]
-            e2 = v[t[0, 2]] - v[t[0, 0]]
-            outward = np.cross(e1, e2)[axis] * sign > 0
+            t = _grid(int(n[a_ax]), int(n[b_ax]))
+            # _grid winds counter-clockwise in (a, b): its normal is +e_axis for axis 0 and 2
+            # ((y, z) -> +x, (x, y) -> +z) and -e_axis for axis 1 ((x, z) -> -y)
+            outward = (1.0 if axis != 1 else -1.0) * sign > 0
             if outward == inward:
                 t = t[:, ::-1]
             verts.append(v)
