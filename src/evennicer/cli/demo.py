@@ -107,9 +107,12 @@ def main(args) -> int:
                "eval_args": [], "eval_overrides": EVAL_SET[size]}
         t0 = time.time()
         log = out / "logs" / f"{rd.name}.log"
-        r = run_job({"id": name, "job": job, "commands": cmds, "log": str(log), "timeout": None})
-        if not r["ok"]:
-            raise EvennicerError(f"demo: {name} tau={tau}: {r['error']} (log: {log})")
+        if (rd / "metrics.json").is_file() and (rd / "summary.json").is_file():
+            say("      (finished earlier: reused; --force redoes it)")
+        else:
+            r = run_job({"id": name, "job": job, "commands": cmds, "log": str(log), "timeout": None})
+            if not r["ok"]:
+                raise EvennicerError(f"demo: {name} tau={tau}: {r['error']} (log: {log})")
         m = json.loads((rd / "metrics.json").read_text())
         summ = json.loads((rd / "summary.json").read_text())
         rows.append({
