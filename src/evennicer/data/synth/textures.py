@@ -34,25 +34,37 @@ def _offset(seed: int) -> tuple[float, float]:
 
 
 def value_noise(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Smooth value noise in [0, 1] with unit cell size. x, y (M,) float64 -> (M,)."""
+    """Smooth value noise in [0, 1] with unit cell size. x, y (M,) float32 -> (M,) float32."""
     xf, yf = np.floor(x), np.floor(y)
     fx, fy = x - xf, y - yf
     m = _TABLE_N - 1
-    xi = xf.astype(np.int64)
-    yi = yf.astype(np.int64)
+    xi = xf.astype(np.int32)
+    yi = yf.astype(np.int32)
     r0 = (xi & m) * _TABLE_N
-    r1 = ((xi + 1) & m) * _TABLE_N
+    xi += 1
+    xi &= m
+    xi *= _TABLE_N  # now r1
     c0 = yi & m
-    c1 = (yi + 1) & m
-    wx = fx * fx * (3 - 2 * fx)
-    wy = fy * fy * (3 - 2 * fy)
+    yi += 1
+    yi &= m  # now c1
+    wx = fx * fx
+    wx *= 3 - 2 * fx
+    wy = fy * fy
+    wy *= 3 - 2 * fy
     a = _FLAT.take(r0 + c0)
-    b = _FLAT.take(r1 + c0)
-    c = _FLAT.take(r0 + c1)
-    d = _FLAT.take(r1 + c1)
-    top = a + (b - a) * wx
-    bot = c + (d - c) * wx
-    return top + (bot - top) * wy
+    b = _FLAT.take(xi + c0)
+    c = _FLAT.take(r0 + yi)
+    d = _FLAT.take(xi + yi)
+    b -= a
+    b *= wx
+    b += a  # top row
+    d -= c
+    d *= wx
+    d += c  # bottom row
+    d -= b
+    d *= wy
+    d += b
+    return d
 
 
 def cell_hash(i: np.ndarray, j: np.ndarray) -> np.ndarray:
