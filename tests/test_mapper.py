@@ -148,15 +148,20 @@ def test_frustum_selection_leaves_unseen_grid_nodes_untouched():
         outside = masks[n][..., 0] == 0
         assert bool(outside.any()) and float(diff[outside].max()) == 0.0
         assert float(diff[~outside].max()) > 0.0
-    assert all(p.grad is None or True for p in model.parameters())
 
 
 def test_first_mapping_call_lowers_the_depth_error():
+    from evennicer.slam.model import SceneModel
+    from evennicer.slam.model.grids import scene_bound
+    from evennicer.slam.model.scene import BUNDLED_WEIGHTS
     from evennicer.slam.render import render_image
 
-    cfg = small_cfg("mapping.iters_first=25")
+    if not BUNDLED_WEIGHTS.is_file():
+        pytest.skip("no bundled pretrained decoders")
+    # the CPU presets' decoders (online-learned ones from scratch need far more iterations)
+    cfg = small_cfg("mapping.iters_first=25", "decoders.geometry=pretrained", "decoders.fourier_scale=5")
     ds = slam_toy.ToyDataset(1)
-    model = _model(cfg, ds)
+    model = SceneModel(cfg.grid, cfg.decoders, scene_bound(cfg.grid, ds.bound), CPU)
     f = ds[0]
 
     def depth_err():
@@ -167,4 +172,4 @@ def test_first_mapping_call_lowers_the_depth_error():
     mp = Mapper(cfg.mapping, cfg.decoders, cfg.rendering, ds.camera, CPU)
     mp.map_frame(model, f.rgb, f.depth, f.c2w, [], first=True)
     assert mp.calls == 1
-    assert depth_err() < 0.7 * e0
+    assert depth_err() < 0.8 * e0

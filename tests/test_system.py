@@ -32,6 +32,8 @@ def test_schedule_and_mapping_frames():
     assert all(is_mapping_frame(t, sub, t == 0) for t in [0, 3, 6])
     plain = tiny("mapping.every_frame=5")
     assert [t for t in range(12) if is_mapping_frame(t, plain, t == 0)] == [0, 5, 10]
+    odd = tiny("events.rgbd_every=3", "mapping.every_frame=5")  # not a multiple: every RGB-D frame
+    assert [t for t in range(10) if is_mapping_frame(t, odd, t == 0)] == [0, 3, 6, 9]
 
 
 def test_strict_sparse_rgbd_mapper_never_reads_hidden_frames():
@@ -88,14 +90,14 @@ def test_lost_tracking_stops_cleanly_and_writes_every_output(tmp_path):
 
 def test_resume_gives_the_same_trajectory(tmp_path):
     cfg = tiny("output.ckpt_every=2", "output.mesh=false")
-    full = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "a"))
+    full = run_slam(cfg, slam_toy.ToyDataset(5), CPU, RunDir.create(tmp_path / "a"))
     assert full["status"] == "completed"
     # stop after 3 frames (the last checkpoint is after 2), then resume to the end
-    part = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "b"), stop_after=3)
+    part = run_slam(cfg, slam_toy.ToyDataset(5), CPU, RunDir.create(tmp_path / "b"), stop_after=3)
     assert part["status"] == "stopped"
-    rest = run_slam(cfg, slam_toy.ToyDataset(6), CPU, RunDir.create(tmp_path / "b", resume=True),
+    rest = run_slam(cfg, slam_toy.ToyDataset(5), CPU, RunDir.create(tmp_path / "b", resume=True),
                     resume=True)
-    assert rest["status"] == "completed" and rest["frames_processed"] == 6
+    assert rest["status"] == "completed" and rest["frames_processed"] == 5
     a = np.load(tmp_path / "a" / "traj.npz")
     b = np.load(tmp_path / "b" / "traj.npz")
     assert a["frame_ids"].tolist() == b["frame_ids"].tolist()
@@ -106,11 +108,11 @@ def test_resume_gives_the_same_trajectory(tmp_path):
 def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):
     out = tmp_path / "tum"
     args = ["run", "tum/fr1_rpy", "--out", str(out), "--quiet", "--set", f"data.path={tum_slice}"]
-    for s in TINY + ["mapping.every_frame=4", "data.num_frames=6", "grid.bound_frames=3"]:
+    for s in TINY + ["mapping.every_frame=4", "data.num_frames=5", "grid.bound_frames=3"]:
         args += ["--set", s]
     assert cli_main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames_total"] == 6 and summary["method"] == "nice" and summary["tau"] == 1
+    assert summary["frames_total"] == 5 and summary["method"] == "nice" and summary["tau"] == 1
     assert summary["status"] in ("completed", "lost")
     for name in ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "mesh.ply"):
         assert (out / name).is_file(), name

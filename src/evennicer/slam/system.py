@@ -13,7 +13,8 @@ This is exactly the original's ``strict`` synchronisation without processes.
 
 τ schedule (``events.rgbd_every`` = τ, one key; 1 = plain NICE-SLAM): the dataset is wrapped in
 :class:`evennicer.data.SparseRGBD`, so RGB-D exists only on frames t % τ == 0. Mapping frames are
-the RGB-D frames with t % mapping.every_frame == 0, and the mapper reads RGB-D only through
+the RGB-D frames with t % mapping.every_frame == 0 (see :func:`is_mapping_frame` when
+every_frame is not a multiple of τ), and the mapper reads RGB-D only through
 ``SparseRGBD.rgbd`` (which raises with ``strict=True`` on a hidden frame). The final refinement
 uses the last *mapped* frame, not the sequence's last frame (fixes reference §14 item 20).
 Without the event loss, τ > 1 gives NICE-SLAM at frame gap τ (§7.5), ``events.baseline``:
@@ -91,15 +92,20 @@ def frame_schedule(n: int, cfg: Config) -> list[int]:
 
 
 def is_mapping_frame(t: int, cfg: Config, first: bool) -> bool:
-    """Whether processed frame ``t`` is mapped (it must be an RGB-D frame)."""
+    """Whether processed frame ``t`` is mapped: an RGB-D frame (t % tau == 0) that is every
+    ``max(1, every_frame // tau)``-th RGB-D frame, i.e. t % every_frame == 0 whenever every_frame
+    is a multiple of tau (NICE-SLAM: every 5th frame; the paper at tau = 5: every RGB-D frame),
+    and never less often than every_frame when it is not (tau = 3, every_frame = 5: every
+    RGB-D frame)."""
     tau = cfg.events.rgbd_every
     if t % tau != 0:
         return False
     if first:
         return True
     if tau > 1 and not cfg.events.enabled and cfg.events.baseline == "subsample":
-        return True  # the sub-sampled stream maps every input frame (reference §7.5 a)
-    return t % cfg.mapping.every_frame == 0
+        return True  # the sub-sampled stream maps every input frame (reference 7.5 a)
+    k = max(1, cfg.mapping.every_frame // tau)
+    return (t // tau) % k == 0
 
 
 def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> np.ndarray:

@@ -1,0 +1,35 @@
+# CPU-sized base for our synthetic scenes (`evennicer synth`, 320x180, Replica layout). The scene's
+# camera.yaml gives the intrinsics and its meta.json the bound. Reduced from the paper's Replica
+# values (configs/replica/replica.yaml) so that a 300-frame run fits a 2-core CPU:
+#   rendering 16 + 8 samples (paper 32 + 16); tracking edge 20 px (paper 100 px at 1200x680);
+#   mapping 30 iterations / 500 pixels (paper 60 / 1000), first frame 300 (paper 1500),
+#   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
+#   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
+data:
+  dataset: synthetic
+  path: data/synthetic/room0
+decoders:
+  geometry: pretrained
+  fourier_scale: 5.0
+rendering:
+  n_samples: 16
+  n_surface: 8
+tracking:
+  iters: 10
+  pixels: 200
+  lr: 0.001
+  ignore_edge_w: 20
+  ignore_edge_h: 20
+  w_color: 0.5
+mapping:
+  every_frame: 5
+  iters: 30
+  iters_first: 300
+  pixels: 500
+  window: 5
+  keyframe_every: 50
+  refine_iters: 100
+  refine_outer: 5
+output:
+  ckpt_every: 50
+  mesh_resolution: 0.04
