@@ -179,6 +179,8 @@ def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, 
     again = run_bench(suite, out, commands=fake_commands)
     assert again["done"] == [] and len(again["skipped"]) == 4 and len(again["failed"]) == 2
     assert (out / "runs" / "a" / "calls.txt").read_text().split() == calls  # nothing re-run
+    rep = run_bench(suite, out, commands=fake_commands, report_only=True)
+    assert rep["done"] == [] and rep["failed"] == [] and rep["rows"] == 4
     rc = cli_main(["bench", str(_write_suite(tmp_path, d)), "--out", str(out), "--quiet"])
     assert rc == 1  # failed jobs give exit 1 (the real commands; no job left but the broken ones)
 
@@ -211,10 +213,17 @@ def _real_pipeline_ready() -> bool:
 
 @pytest.mark.slow
 def test_smoke_suite_end_to_end_real_run(tmp_path):
+    """The bundled smoke suite with the real synth, events, run and eval (local executor)."""
     if not _real_pipeline_ready():
         pytest.skip("evennicer synth/events/run not available yet")
     out = tmp_path / "smoke"
-    rc = cli_main(["bench", "smoke", "--out", str(out), "--quiet"])
-    assert rc == 0
+    rc = cli_main(["bench", "smoke", "--out", str(out), "--quiet", "--jobs", "2"])
+    st = json.loads((out / "status.json").read_text())
+    assert rc == 0, st
     assert len((out / "results.csv").read_text().strip().splitlines()) == 1 + 4
-    assert cli_main(["bench", "smoke", "--out", str(out), "--quiet", "--json"]) == 0
+    m = json.loads((out / "runs" / "room0_tiny" / "evennicer_tau3_seed0" / "metrics.json").read_text())
+    assert m["method"] == "evennicer" and m["tau"] == 3 and m["ate"]["n"] >= 1
+    assert "psnr" in m["render"] or "skipped" in m["render"]
+    before = sorted(p.stat().st_mtime for p in out.glob("runs/*/*/metrics.json"))
+    assert cli_main(["bench", "smoke", "--out", str(out), "--quiet"]) == 0
+    assert sorted(p.stat().st_mtime for p in out.glob("runs/*/*/metrics.json")) == before  # all skipped

@@ -28,16 +28,17 @@ def _log_name(text: str) -> str:
 def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", jobs: int | None = None,
               address: str | None = None, root: str | None = None, dry_run: bool = False,
               commands: dict[str, list[str]] | None = None, timeout: float | None = None,
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, report_only: bool = False) -> dict:
     """Run ``suite`` into ``bench_dir``. Returns {jobs, done, skipped, failed (list of {id, error}),
     files, seconds}. ``commands`` replaces the per-step command prefix (default
-    ``python -m evennicer``) — e.g. an injected ``run`` for tests."""
+    ``python -m evennicer``) — e.g. an injected ``run`` for tests. ``report_only`` runs nothing
+    and writes the tables of the jobs finished so far (while a sweep is still going, say)."""
     t0 = time.time()
     bench_dir = Path(bench_dir)
     all_jobs = expand_jobs(suite, bench_dir, root)
     cmds = default_commands()
     cmds.update(commands or {})
-    todo = [j for j in all_jobs if not job_done(j)]
+    todo = [] if report_only else [j for j in all_jobs if not job_done(j)]
     skipped = [j.id for j in all_jobs if job_done(j)]
     say = progress or (lambda s: None)
     result: dict = {"suite": suite.name, "bench_dir": str(bench_dir), "jobs": len(all_jobs),

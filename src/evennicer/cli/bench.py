@@ -19,6 +19,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--root", default=None, help="value of {root} in the suite's scene paths (replica)")
     p.add_argument("--timeout", type=float, default=None, help="seconds per command before it is killed")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and what is done; run nothing")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing; write the tables and chart of the jobs finished so far")
     add_output_args(p)
 
 
@@ -39,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
             print(s, file=sys.stderr, flush=True)
 
     res = run_bench(suite, out, executor=args.executor, jobs=args.jobs, address=args.address, root=args.root,
-                    dry_run=args.dry_run, timeout=args.timeout, progress=say)
+                    dry_run=args.dry_run, timeout=args.timeout, progress=say, report_only=args.report_only)
     if args.dry_run:
         lines = [f"{suite.name}: {res['jobs']} jobs, {len(res['skipped'])} done, {len(res['todo'])} to run"]
         lines += [f"  [{'x' if p['done'] else ' '}] {p['id']}: {' '.join(p['command'])}" for p in res["plan"]]
