@@ -343,22 +343,25 @@ class Scene:
         o = c2w[:3, 3]
         col = np.zeros((n_sub, 3), dtype=np.float32)
         ok = ids_s >= 0
-        if ok.all():  # the usual case in a closed room
-            hit = np.arange(n_sub)
-        else:
-            hit = np.nonzero(ok)[0]
+        hit = None if ok.all() else np.nonzero(ok)[0]  # None: every ray hit (a closed room)
         self._colour_parallel(o.astype(np.float32), ts, d_w, ids_s, hit, col)
         rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
         return rgb, depth
 
     def _colour_parallel(self, o, ts, d_w, ids, hit, col) -> None:
-        """col[hit] = colour of the hits; split over COLOUR_THREADS threads (NumPy releases the GIL)."""
-        n_chunks = COLOUR_THREADS if len(hit) >= 20000 else 1
+        """col[hit] = colour of the hits (``hit`` None: all rays, n = len(col)); split over
+        COLOUR_THREADS threads (NumPy releases the GIL)."""
+        n = len(col) if hit is None else len(hit)
+        n_chunks = COLOUR_THREADS if n >= 20000 else 1
 
-        def work(sel: np.ndarray) -> None:
+        def work(sel) -> None:
             col[sel] = self.surface_colour(o + ts[sel, None] * d_w[sel], ids[sel])
 
-        chunks = np.array_split(hit, n_chunks)
+        if hit is None:  # contiguous slices: views, no gathers
+            edges = np.linspace(0, n, n_chunks + 1).round().astype(int)
+            chunks = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+        else:
+            chunks = np.array_split(hit, n_chunks)
         if n_chunks == 1:
             work(chunks[0])
             return
