@@ -276,6 +276,9 @@ class SLAM:
         if first or cfg.tracking.gt_camera:
             c2w = np.array(gt if gt is not None else np.eye(4), dtype=np.float64)
             self.last_loss = float("nan")
+            if first:
+                for term in self.terms:  # lets a term start its state (no loss is evaluated)
+                    term.begin_frame(frame, c2w, ReferenceFrame(-1, None, None, c2w), rgbd)
         else:
             init = self._initial_guess()
             ref = self._reference()
