@@ -40,7 +40,7 @@ def test_occupancy_sample_labels():
 @pytest.fixture(scope="module")
 def tiny_run():
     opts = PretrainOptions(presets=["bare"], seeds=[1000], views=2, width=24, height=16,
-                           iters_middle=40, iters_fine=20, batch=512, seed=0)
+                           iters_middle=40, iters_fine=20, batch=256, seed=0)
     cfg = DecodersConfig(fourier_scale=5.0)
     dec, report = pretrain(opts, cfg, c_dim=8)
     return opts, cfg, dec, report

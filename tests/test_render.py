@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -161,27 +163,29 @@ def test_pose_gradient_float32_finite_nonzero():
 def test_render_image_scales_chunks_and_grad():
     m = _model()
     m.freeze()
-    cam = PinholeCamera(48, 64, 40.0, 40.0, 31.5, 23.5)
+    cam = PinholeCamera(24, 32, 20.0, 20.0, 15.5, 11.5)
     c2w = torch.eye(4)
     c2w[2, 3] = -0.9
-    depth = torch.full((48, 64), 1.3)
-    full = render_image(m, cam, c2w, RenderingConfig(ray_batch=10_000), depth=depth)
-    assert full.depth.shape == (48, 64) and full.rgb.shape == (48, 64, 3)
-    chunked = render_image(m, cam, c2w, RenderingConfig(ray_batch=500), depth=depth)
+    depth = torch.full((24, 32), 1.3)
+    rc = RenderingConfig(n_samples=12, n_surface=4)
+    full = render_image(m, cam, c2w, dataclasses.replace(rc, ray_batch=10_000), depth=depth)
+    assert full.depth.shape == (24, 32) and full.rgb.shape == (24, 32, 3)
+    chunked = render_image(m, cam, c2w, dataclasses.replace(rc, ray_batch=100), depth=depth)
     torch.testing.assert_close(chunked.depth, full.depth)
-    small = render_image(m, cam, c2w, RenderingConfig(ray_batch=100), depth=depth, scale=0.25)
-    assert small.depth.shape == (12, 16)
+    small = render_image(m, cam, c2w, dataclasses.replace(rc, ray_batch=10), depth=depth, scale=0.25)
+    assert small.depth.shape == (6, 8)
     # the low-res pixel (0, 0) sits at full-res (1.5, 1.5): compare with a direct ray
     o, d = camera_rays(cam, c2w, torch.tensor([1.5]), torch.tensor([1.5]))
-    ref = render_rays(m, o, d, torch.tensor([1.3]), RenderingConfig(), depth_max=1.3)
+    ref = render_rays(m, o, d, torch.tensor([1.3]), rc, depth_max=1.3)
     torch.testing.assert_close(small.depth[0, 0], ref.depth[0], atol=1e-5, rtol=1e-5)
     assert not small.depth.requires_grad
 
     # gradient to the pose through checkpointed chunks equals the plain (one-chunk) gradient
     grads = []
-    for rb in (50, 10_000):
+    for rb in (10, 10_000):
         pose = c2w.clone().requires_grad_()
-        out = render_image(m, cam, pose, RenderingConfig(ray_batch=rb), depth=depth, scale=0.25, grad=True)
+        out = render_image(m, cam, pose, dataclasses.replace(rc, ray_batch=rb), depth=depth, scale=0.25,
+                           grad=True)
         (g,) = torch.autograd.grad(out.depth.sum() + out.rgb.sum(), pose)
         grads.append(g)
     assert torch.isfinite(grads[0]).all() and grads[0].abs().sum() > 0

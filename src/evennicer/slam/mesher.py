@@ -122,4 +122,5 @@ def write_ply(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         data = mesh.export(file_type="ply")
         tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
+        tmp.chmod(0o644)  # mkstemp creates 0600
     return path

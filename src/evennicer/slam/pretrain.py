@@ -244,6 +244,7 @@ def save_weights(dec: NiceDecoders, path: str | Path, meta: dict) -> Path:
     path = Path(path)
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
+        tmp.chmod(0o644)  # mkstemp creates 0600; a shipped file must be readable
     return path
 
 
