@@ -86,15 +86,44 @@ def bench(backend: str, bf16: bool, iters: int) -> dict:
             "track_pts_s": 200 * 48 / (tw / 1e3), "map_pts_s": 1000 * 48 / (mw / 1e3)}
 
 
+def bench_lookup(iters: int) -> None:
+    """Lookup alone on the fine grid (44x56x74x32): forward + backward to the points (tracking)
+    and forward + backward to the grid (mapping), 9600 and 48000 points."""
+    from evennicer.slam.model import trilinear
+
+    gen = torch.Generator().manual_seed(0)
+    grid = torch.randn(44, 56, 74, 32, generator=gen)
+    for n, to_grid in ((9600, False), (48000, True)):
+        base = (torch.rand(n // 48, 1, 3, generator=gen) * 1.6 - 0.8
+                + torch.rand(1, 48, 3, generator=gen) * 0.2).reshape(-1, 3)
+        row = []
+        for backend in ("numba", "grid_sample"):
+            g = grid.clone().requires_grad_(to_grid)
+            p = base.clone().requires_grad_(not to_grid)
+
+            def step(g=g, p=p, backend=backend):
+                out = trilinear(g, p, backend)
+                out.backward(torch.ones_like(out))
+
+            w, c = time_it(step, iters)
+            row.append(f"{backend} {w:6.2f} ms ({c:6.2f} cpu)")
+        what = "grid" if to_grid else "points"
+        print(f"lookup fwd+bwd to {what:<6} {n:>6} pts: " + " | ".join(row), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iters", type=int, default=20)
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--backends", default="numba,grid_sample")
     ap.add_argument("--bf16", default="0,1", help="0 = float32, 1 = bf16 autocast of the MLPs")
+    ap.add_argument("--no-lookup", action="store_true", help="skip the lookup-only figures")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
           f"{tuple(round(x, 2) for x in os.getloadavg())}")
+    if not args.no_lookup:
+        torch.set_num_threads(int(args.threads.split(",")[0]))
+        bench_lookup(args.iters)
     print(f"{'threads':>7} {'backend':>11} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7} {'pts/s':>9} | "
           f"{'map ms':>7} {'(cpu)':>7} {'pts/s':>9}")
     for nt in (int(x) for x in args.threads.split(",")):
