@@ -48,6 +48,14 @@ def test_presets_are_eight_and_deterministic():
     assert json.dumps(build_spec("room2", 5)) != json.dumps(a)
 
 
+def test_a_crowded_draw_still_has_five_objects(monkeypatch):
+    from evennicer.data.synth import presets
+
+    par = dict(presets.PRESET_PARAMS["office4"], objects=(1, 2))
+    monkeypatch.setitem(presets.PRESET_PARAMS, "office4", par)
+    assert min(len(build_spec("office4", s)["objects"]) for s in range(6)) >= 5
+
+
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_generates(name, tmp_path):
     out = generate(name, tmp_path / name, frames=40, width=16, height=12, seed=1, progress=False)

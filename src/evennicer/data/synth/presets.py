@@ -23,6 +23,7 @@ PRESET_PARAMS: dict[str, dict] = {
     "office4": {"style": "lounge", "size": (4.6, 4.0, 2.5), "objects": (5, 8), "floor": "wood"},
 }
 PRESETS: tuple[str, ...] = tuple(PRESET_PARAMS)
+MIN_OBJECTS = 5  # furniture pieces per room, at least
 BARE = "bare"  # a plain textured box room without furniture (tests: exact ray-plane depth)
 
 WOODS = [
@@ -718,7 +719,14 @@ def build_spec(name: str, seed: int = 0) -> dict:
     placed: list[tuple] = []
     objects = []
     area = 0.0
-    for obj_name in names:
+    small = ["plant", "pouf", "crates", "lamp"]
+    for i in range(len(names) + 30):
+        if i < len(names):
+            obj_name = names[i]
+        elif len(objects) < MIN_OBJECTS:  # a crowded room: add small pieces until there are 5
+            obj_name = small[int(rng.integers(len(small)))]
+        else:
+            break
         builder, where = BUILDERS[obj_name]
         parts, (w, d) = builder(rng, T)
         if area + w * d > 0.38 * W * D:
