@@ -17,7 +17,8 @@ def configure(p):
         "--speed",
         type=float,
         default=1.0,
-        help="camera speed factor; 1 = Replica-like 1 cm/frame (default 1)",
+        help="camera speed factor; 1 = Replica-like 1 cm/frame (default 1); "
+        ">= 1.7 keeps every 5th frame >= 5 cm apart",
     )
     p.add_argument(
         "--fast",
