@@ -78,10 +78,13 @@ MODE_PRESETS: dict[str, dict] = {
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, motion_prior=0.0),
+    # default = paper + coarse-to-fine kernels + a 3x step on event-only frames (Adam moves a
+    # parameter by about lr per iteration, so lr 1e-3 x 10 iterations cannot follow 1-2 cm of
+    # motion per frame); reference "render" and the motion prior measured worse (benchmarks).
     "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
                     unblurred_weight=0.0, downsample="area", quantize_target=False,
                     select_by="total", best_pose="pre_step", render_depth="initial",
-                    reference="gt", event_only_iters=None, event_only_lr=None,
+                    reference="gt", event_only_iters=None, event_only_lr=0.003,
                     motion_prior=0.0),
 }
 
@@ -477,10 +480,10 @@ class EventTerm:
         without depth (``"initial"``), or None."""
         if src is None:
             return None
-        if isinstance(src, str):
+        if isinstance(src, str):  # two passes, as in _low_depth
             with torch.no_grad():
-                out = self._render(c2w, u, v, None)
-            return out.depth.detach().clamp_min(0.0)
+                d0 = self._render(c2w, u, v, None).depth.clamp_min(0.0)
+                return self._render(c2w, u, v, d0).depth.detach().clamp_min(0.0)
         d = np.asarray(src)[v.long().cpu().numpy(), u.long().cpu().numpy()]
         return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
 
@@ -517,8 +520,9 @@ class EventTerm:
         ``c2w`` without depth (``"initial"``), or None (uniform samples only)."""
         if src is None:
             return None
-        if isinstance(src, str):
-            return self._render_low(c2w, None, grad=False).depth.detach().clamp_min(0.0)
+        if isinstance(src, str):  # two passes: uniform samples, then surface samples around it
+            d0 = self._render_low(c2w, None, grad=False).depth.detach().clamp_min(0.0)
+            return self._render_low(c2w, d0, grad=False).depth.detach().clamp_min(0.0)
         d = nearest_pixel_values(src, self.camera, self.h, self.w)
         return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
 

@@ -1,0 +1,232 @@
+"""EvenNICER-SLAM against NICE-SLAM at frame gap τ on synthetic presets (issue 7).
+
+For every scene: generate it (``evennicer.data.synth.generate``, CPU size, a speed giving at
+least 5 cm between RGB-D frames), simulate its events (``evennicer events``, ESIM stream), then
+run each method from the same code and decoders and print ATE (evo, SE(3) Umeyama, no scale),
+F(n) when tracking is lost, seconds per frame, and the tracker's seconds per RGB-D frame and
+per event-only frame. Results are appended to a JSON-lines file as they come (a rerun skips
+what is done), and the markdown table is printed at the end.
+
+    python benchmarks/evennicer_vs_nice.py                        # 4 scenes x all methods
+    python benchmarks/evennicer_vs_nice.py --scenes room0 --methods nice_x default --frames 21
+
+Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
+  nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
+  nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ... (§7.5 a)
+  default   EvenNICER, our default mode (dense event loss)
+  paper     EvenNICER, the paper's equations
+  faithful  EvenNICER, the authors' code (GT-depth leak, uint8 target, NEAREST, ...)
+  sparse    EvenNICER, default mode with the sparse log-intensity loss
+  abl_*     ablations of the default mode, one change each (see ABLATIONS)
+"""
+
+from __future__ import annotations
+
+import os
+
+# On a shared, oversubscribed CPU, OpenMP's spinning barriers make 2-thread torch ~40x slower
+# than 1 thread (measured: 44 ms vs 1 ms for a 3600x32 @ 32x32 matmul at load 18). Passive
+# waiting must be set before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+METHODS = {
+    "nice_x": ("synthetic/nice_tau5", []),
+    "nice_s": ("synthetic/nice_tau5", ["events.baseline=subsample"]),
+    "default": ("synthetic/evennicer_tau5", ["events.mode=default"]),
+    "paper": ("synthetic/evennicer_tau5", ["events.mode=paper"]),
+    "faithful": ("synthetic/evennicer_tau5", ["events.mode=faithful"]),
+    "sparse": ("synthetic/evennicer_tau5", ["events.mode=default", "events.loss=sparse"]),
+}
+#: one change each against ``default`` (what the default mode adds over ``paper``)
+ABLATIONS = {
+    "abl_k9": ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"],
+    "abl_lr1x": ["events.event_only_lr=0.001"],
+    "abl_ref_render": ["events.reference=render"],
+    "abl_prior": ["events.motion_prior=0.05"],
+    "abl_se3": ["tracking.parametrization=se3"],
+}
+for _k, _v in ABLATIONS.items():
+    METHODS[_k] = ("synthetic/evennicer_tau5", ["events.mode=default"] + _v)
+
+SCENES = ["room0", "room1", "office0", "office2"]
+
+#: CPU sizing of every run (on top of the presets, which are sized for 320x180): 160x90 frames,
+#: the demo preset's iterations, the event render at s = 0.3 (48x27 rays, the size the paper's
+#: s = 0.15 gives at 320x180).
+BENCH_SETS = ["tracking.iters=8", "tracking.pixels=150", "tracking.ignore_edge_w=10",
+              "tracking.ignore_edge_h=10", "mapping.iters=15", "mapping.iters_first=150",
+              "mapping.pixels=300", "mapping.refine_iters=50", "events.scale=0.3"]
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def make_scene(name: str, root: Path, frames: int, width: int, height: int, speed: float,
+               seed: int) -> Path:
+    """Generate the scene and its events once (reused when present)."""
+    from evennicer.data.synth import generate
+
+    d = root / f"{name}_{width}x{height}_{frames}f_s{speed:g}"
+    if not (d / "meta.json").is_file():
+        log(f"generate {d.name}")
+        generate(name, d, frames=frames, width=width, height=height, speed=speed, seed=seed,
+                 force=True, progress=False)
+    if not (d / "events" / "event_images.h5").is_file():
+        log(f"events {d.name}")
+        subprocess.run([sys.executable, "-m", "evennicer", "events", str(d), "--quiet", "--force",
+                        "--upsample", "4"], check=True)
+    return d
+
+
+def motion(d: Path, tau: int) -> dict:
+    poses = np.loadtxt(d / "traj.txt").reshape(-1, 4, 4)
+    dt = np.linalg.norm(poses[tau::tau, :3, 3] - poses[:-tau:tau, :3, 3], axis=1)
+    return {"min_cm_between_rgbd": float(100 * dt.min()), "mean_cm_between_rgbd": float(100 * dt.mean())}
+
+
+class TimedTracker:
+    """Wraps ``Tracker.track`` to time RGB-D and event-only frames separately."""
+
+    def __init__(self, tracker):
+        self.inner = tracker.track
+        self.times = {"rgbd": [], "event": []}
+        tracker.track = self
+
+    def __call__(self, model, rgb, depth, init, extra_terms=None, iters=None, lr=None):
+        t0 = time.perf_counter()
+        res = self.inner(model, rgb, depth, init, extra_terms, iters=iters, lr=lr)
+        kind = "rgbd" if rgb is not None else "event"
+        self.times[kind].append(time.perf_counter() - t0)
+        return res
+
+
+def run_one(method: str, data: Path, out: Path, extra: list[str]) -> dict:
+    from evennicer.config.loader import load_config
+    from evennicer.data import open_dataset
+    from evennicer.eval.ate import ate
+    from evennicer.runs import RunDir
+    from evennicer.slam.system import SLAM
+
+    preset, sets = METHODS[method]
+    cfg = load_config(preset, BENCH_SETS + sets + [f"data.path={data}", "output.mesh=false",
+                                                   "device=cpu"] + extra)
+    ds = open_dataset(cfg.camera, cfg.data)
+    if cfg.events.enabled:
+        from evennicer.events.io import attach_events
+
+        attach_events(ds)
+    rd = RunDir.create(out, force=True)
+    slam = SLAM(cfg, ds, torch.device("cpu"), rd)
+    timer = TimedTracker(slam.tracker)
+    t0 = time.perf_counter()
+    summary = slam.run(progress=False)
+    wall = time.perf_counter() - t0
+    slam.write_outputs(mesh=False)
+    tr = slam.trajectory()
+    n_total = len(slam.schedule)
+    res = {"method": method, "scene": data.name, "status": summary["status"],
+           "frames_processed": summary["frames_processed"], "frames_total": n_total,
+           "failed_at": summary["failed_at"], "seconds": wall,
+           "s_per_frame": wall / max(1, summary["frames_processed"]),
+           "track_s_rgbd": float(np.mean(timer.times["rgbd"])) if timer.times["rgbd"] else None,
+           "track_s_event": float(np.mean(timer.times["event"])) if timer.times["event"] else None,
+           "load": os.getloadavg()[0]}
+    if "gt" in tr and len(tr["est"]) >= 3:
+        a = ate(tr["est"], tr["gt"], tr["timestamps"])
+        res["ate_cm"] = 100 * a["rmse"]
+        err = np.linalg.norm(tr["est"][:, :3, 3] - tr["gt"][:, :3, 3], axis=1)
+        res["unaligned_cm"] = float(100 * np.sqrt((err ** 2).mean()))
+        res["max_err_cm"] = float(100 * err.max())
+    return res
+
+
+def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
+    def cell(r):
+        if r is None:
+            return "—"
+        if r["status"] != "completed":
+            return f"F({r['failed_at']})"
+        return f"{r['ate_cm']:.2f}"
+
+    by = {(r["scene"], r["method"]): r for r in rows}
+    lines = ["ATE RMSE (cm; F(n) = lost after n frames), per scene:", "",
+             "| method | " + " | ".join(scenes) + " | s/frame | track s: RGB-D / event-only frame |",
+             "|---|" + "---|" * (len(scenes) + 2)]
+    for m in methods:
+        rs = [by.get((s, m)) for s in scenes]
+        done = [r for r in rs if r is not None]
+        spf = np.mean([r["s_per_frame"] for r in done]) if done else float("nan")
+        tr = [r["track_s_rgbd"] for r in done if r.get("track_s_rgbd")]
+        te = [r["track_s_event"] for r in done if r.get("track_s_event")]
+        trk = (f"{np.mean(tr):.2f} / {np.mean(te):.2f}" if tr and te else
+               (f"{np.mean(tr):.2f} / —" if tr else "—"))
+        lines.append(f"| {m} | " + " | ".join(cell(r) for r in rs) + f" | {spf:.2f} | {trk} |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", nargs="+", default=SCENES)
+    ap.add_argument("--methods", nargs="+",
+                    default=["nice_x", "nice_s", "default", "paper", "faithful", "sparse"])
+    ap.add_argument("--frames", type=int, default=31)
+    ap.add_argument("--width", type=int, default=160)
+    ap.add_argument("--height", type=int, default=90)
+    ap.add_argument("--speed", type=float, default=1.3, help="camera speed factor (1 = 1 cm/frame)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--root", type=Path, default=Path("/tmp/evennicer_bench"))
+    ap.add_argument("--results", type=Path, default=None, help="JSON lines (default ROOT/results.jsonl)")
+    ap.add_argument("--set", action="append", default=[], help="extra config override for every run")
+    ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1 on a shared CPU)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    args.root.mkdir(parents=True, exist_ok=True)
+    res_path = args.results or args.root / "results.jsonl"
+    rows = [json.loads(x) for x in res_path.read_text().splitlines() if x.strip()] \
+        if res_path.is_file() else []
+    tag = f"{args.width}x{args.height}_{args.frames}f_s{args.speed:g}"
+    if not args.table_only:
+        log(f"load {os.getloadavg()}; torch threads {torch.get_num_threads()}; "
+            f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}; sets {BENCH_SETS + args.set}")
+        for scene in args.scenes:
+            d = make_scene(scene, args.root / "data", args.frames, args.width, args.height,
+                           args.speed, args.seed)
+            mo = motion(d, 5)
+            log(f"{d.name}: {mo}")
+            for m in args.methods:
+                if any(r["scene"] == d.name and r["method"] == m for r in rows):
+                    continue
+                log(f"run {m} on {d.name}")
+                try:
+                    r = run_one(m, d, args.root / "runs" / f"{d.name}_{m}", args.set)
+                except Exception as e:  # noqa: BLE001 - a crash is a result too
+                    r = {"method": m, "scene": d.name, "status": "error", "failed_at": None,
+                         "error": f"{type(e).__name__}: {e}", "s_per_frame": float("nan")}
+                r.update(mo)
+                r["sets"] = args.set
+                rows.append(r)
+                with open(res_path, "a") as fh:
+                    fh.write(json.dumps(r) + "\n")
+                log(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
+    names = sorted({r["scene"] for r in rows if r["scene"].endswith(tag)},
+                   key=lambda s: args.scenes.index(s.split("_")[0]) if s.split("_")[0] in args.scenes else 99)
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    print(table([r for r in rows if r["scene"] in names], names, methods))
+    print(f"\nload {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,18 @@
+# EvenNICER-SLAM on Replica room0 with the paper's settings (reference 1.1, event table):
+# tau = 5, lambda 0.025, s = 0.15, one 9x9 kernel, the authors' Event-Net (generator: unet with
+# weights you trained or have) and their event PNGs. faithful = the authors' code as it ran
+# (GT-depth leak, unblurred term at weight 1 although unblurred_weight is 0 in their YAML,
+# uint8 target, NEAREST down-sampling, best pose by event loss, post-step).
+# Our honest mode: --set events.mode=default (or paper). Needs Replica + a GPU for useful speed.
+inherit_from: room0.yaml
+events:
+  enabled: true
+  rgbd_every: 5
+  mode: faithful
+  generator: unet
+  weight: 0.025
+  scale: 0.15
+  kernel_sizes: [9]
+  kernel_weights: [1.0]
+mapping:
+  every_frame: 5

@@ -1,0 +1,239 @@
+"""The event loss on a tiny synthetic scene: minimum at the true pose, gradient steps toward it,
+and the τ schedule proven with a strict SparseRGBD.
+
+Renderer: a *differentiable stand-in of the GT scene*. The synthetic scene
+(``evennicer.data.synth.build_scene``) is voxelised (2.5 cm) into a signed-distance grid (the
+ray-cast distance to the GT mesh, signed by ray-parity occupancy) and a colour grid (the GT
+texture colour of the closest surface point); ``query`` interpolates both trilinearly, so the
+real renderer (``slam.render``) differentiates through it like through a NICE map. The test
+frames are rendered by that stand-in at the GT poses and their events come from the ESIM stream
+simulator (noiseless), so the loss sees the scene it renders. A fitted NICE map was not used:
+a few hundred mapping iterations cost minutes on this shared CPU.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d.core as o3c
+import pytest
+import torch
+import torch.nn.functional as F
+from scipy.spatial.transform import Rotation
+from torch import nn
+
+from evennicer.config import EventsConfig, RenderingConfig, SimulatorConfig
+from evennicer.data import Frame, SparseRGBD
+from evennicer.events.generators import AnalyticEventGenerator
+from evennicer.events.simulator import EventSimulator, log_intensity
+from evennicer.geometry import PinholeCamera, backproject, se3_exp
+from evennicer.slam import event_loss as el
+from evennicer.slam.render import render_image
+
+# 64 x 48 with a narrower field of view than Replica's (fx 80 instead of 32) so that 2 cm and
+# 1 degree move the image by about a pixel at the scene's 1.5-3 m.
+CAM = PinholeCamera(48, 64, 80.0, 80.0, 31.5, 23.5)
+N_FRAMES, TAU, T_TEST = 10, 5, 6
+
+
+class GTStandIn(nn.Module):
+    """SceneModel-like ``query(points, stage) -> (raw occupancy, rgb)`` of a synthetic scene."""
+
+    def __init__(self, scene, bound: np.ndarray, voxel: float = 0.025, sharpness: float = 0.02):
+        super().__init__()
+        b = np.asarray(bound, dtype=np.float64)
+        n = np.ceil((b[:, 1] - b[:, 0]) / voxel).astype(int) + 1
+        axes = [b[i, 0] + voxel * np.arange(n[i]) for i in range(3)]
+        X, Y, Z = np.meshgrid(*axes, indexing="ij")
+        pts = np.stack([X, Y, Z], -1).reshape(-1, 3).astype(np.float32)
+        q = o3c.Tensor(pts)
+        dist = scene._rc.compute_distance(q).numpy()
+        free = scene._rc.compute_occupancy(q).numpy() > 0.5  # inside the room box, outside objects
+        sdf = np.where(free, dist, -dist)
+        near = np.flatnonzero(dist < 2.5 * voxel)
+        cp = scene._rc.compute_closest_points(o3c.Tensor(pts[near]))
+        col = np.full((len(pts), 3), 0.5)
+        col[near] = scene.surface_colour(cp["points"].numpy(),
+                                         cp["primitive_ids"].numpy().astype(np.int64))
+        sdf_g = torch.as_tensor(sdf.reshape(*n), dtype=torch.float32).permute(2, 1, 0)
+        col_g = torch.as_tensor(col.reshape(*n, 3), dtype=torch.float32).permute(3, 2, 1, 0)
+        self.register_buffer("sdf", sdf_g[None, None].contiguous())
+        self.register_buffer("col", col_g[None].contiguous())
+        hi = np.array([a[-1] for a in axes])
+        self.register_buffer("_bound", torch.as_tensor(np.stack([b[:, 0], hi], 1),
+                                                       dtype=torch.float32))
+        self.sharpness = sharpness
+        self.grids = {"middle": self.sdf}  # render_image reads the working dtype here
+
+    @property
+    def bound(self) -> torch.Tensor:
+        return self._bound
+
+    @property
+    def device(self) -> torch.device:
+        return self.sdf.device
+
+    def query(self, points, stage="color", grids=None, autocast_bf16=False):
+        lo, hi = self._bound[:, 0], self._bound[:, 1]
+        g = (2 * (points - lo) / (hi - lo) - 1).reshape(1, -1, 1, 1, 3)
+        sdf = F.grid_sample(self.sdf, g, align_corners=True, padding_mode="border").reshape(-1)
+        rgb = F.grid_sample(self.col, g, align_corners=True, padding_mode="border").reshape(3, -1).T
+        raw = (-sdf / self.sharpness).clamp(-10, 10)
+        outside = ((points < lo) | (points > hi)).any(-1)
+        return torch.where(outside, torch.full_like(raw, -10.0), raw), rgb
+
+
+class MemDataset:
+    """Frames rendered by the stand-in at the GT poses, with ESIM stream events."""
+
+    def __init__(self, model, scene_depths, poses, timestamps):
+        self.camera = CAM
+        self.timestamps = np.asarray(timestamps)
+        self.poses = np.asarray(poses)
+        cfg = RenderingConfig()
+        self.rgb, self.depth = [], []
+        for P, d in zip(self.poses, scene_depths):
+            out = render_image(model, CAM, torch.as_tensor(P, dtype=torch.float32), cfg,
+                               depth=torch.as_tensor(d))
+            self.rgb.append(out.rgb.clamp(0, 1).numpy().astype(np.float32))
+            self.depth.append(np.asarray(d, dtype=np.float32))
+        sim = EventSimulator(SimulatorConfig(), CAM.height, CAM.width)
+        sim.init(log_intensity(self.rgb[0]), float(self.timestamps[0]))
+        self.events = [np.zeros((2, CAM.height, CAM.width), np.int32)]
+        for k in range(1, len(self.rgb)):
+            ev = sim.step(log_intensity(self.rgb[k]), float(self.timestamps[k]))
+            self.events.append(ev.counts(CAM.height, CAM.width))
+        self.event_source = lambda i: self.events[i]
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    def __getitem__(self, i: int) -> Frame:
+        return Frame(i, float(self.timestamps[i]), self.rgb[i], self.depth[i],
+                     self.poses[i].copy(), self.events[i])
+
+
+@pytest.fixture(scope="module")
+def world():
+    from evennicer.data.synth import build_scene
+
+    sc = build_scene("room0", 0, frames=N_FRAMES, width=64, height=48, speed=1.5)
+    poses = sc.pose_at(sc.timestamps)
+    depths = [sc.render(P, CAM, supersample=1)[1] for P in poses]
+    pts = np.concatenate([backproject(CAM, d, P) for d, P in zip(depths, poses)])
+    bound = np.stack([pts.min(0) - 0.25, pts.max(0) + 0.25], 1)
+    model = GTStandIn(sc, bound)
+    ds = MemDataset(model, depths, poses, sc.timestamps)
+    return model, ds
+
+
+def _term(world, **kw) -> el.EventTerm:
+    model, ds = world
+    cfg = EventsConfig(rgbd_every=TAU, scale=1.0, **kw)
+    s = el.resolve_settings(cfg)
+    sparse = SparseRGBD(ds, TAU, strict=True)
+    term = el.EventTerm(s, model, CAM, RenderingConfig(), AnalyticEventGenerator(0.1), sparse,
+                        torch.device("cpu"), tau=TAU, tracking_iters=10)
+    # the system's order: frame 0 is not tracked; every frame ends with end_frame
+    term.end_frame(sparse[0], ds.poses[0])
+    for t in range(1, T_TEST + 1):
+        f = sparse[t]
+        term.begin_frame(f, ds.poses[t], None, sparse.is_rgbd(t))
+        if t < T_TEST:
+            term.end_frame(f, ds.poses[t])
+    return term
+
+
+def _perturbations():
+    out = []
+    for ax in range(3):
+        for sgn in (1.0, -1.0):
+            T = np.eye(4)
+            T[ax, 3] = 0.02 * sgn
+            out.append((f"t{'xyz'[ax]}{sgn:+.0f}", T))
+    for ax in range(3):
+        for sgn in (1.0, -1.0):
+            T = np.eye(4)
+            rv = np.zeros(3)
+            rv[ax] = np.radians(1.0) * sgn
+            T[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
+            out.append((f"r{'xyz'[ax]}{sgn:+.0f}", T))
+    return out
+
+
+def _value(term, T) -> float:
+    with torch.no_grad():
+        return float(term.loss(torch.as_tensor(T, dtype=torch.float32), 10**6))
+
+
+@pytest.mark.parametrize("kw", [dict(mode="default"), dict(mode="paper"),
+                                dict(mode="default", loss="sparse", sparse_pixels=1500)],
+                         ids=["default-dense", "paper-dense", "sparse"])
+def test_event_loss_lowest_at_true_pose(world, kw):
+    _, ds = world
+    term = _term(world, **kw)
+    assert term.active and term.window.ref_index == 5
+    P = ds.poses[T_TEST]
+    l0 = _value(term, P)
+    worse = {name: _value(term, P @ T) / l0 for name, T in _perturbations()}
+    assert all(r > 1.0 for r in worse.values()), worse
+
+
+def _step_error(world, kind: str, **kw) -> tuple[float, float]:
+    """Error before and after one gradient step from a pose 2 cm (translation) or 1 degree
+    (rotation) off, optimising only that part in se(3) increments. The step is the normalised
+    negative gradient times 30 % of the error (a step that can only help if the gradient
+    points toward the true pose)."""
+    _, ds = world
+    term = _term(world, **kw)
+    P = ds.poses[T_TEST]
+    off = np.eye(4)
+    if kind == "t":
+        off[:3, 3] = np.array([0.02, -0.01, 0.01]) * (0.02 / np.linalg.norm([0.02, -0.01, 0.01]))
+        sl = slice(0, 3)
+    else:
+        rv = np.radians(1.0) * np.array([0.6, -0.8, 0.0])
+        off[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
+        sl = slice(3, 6)
+    init = torch.as_tensor(P @ off, dtype=torch.float32)
+
+    def err(x) -> float:
+        T = (init @ se3_exp(x)).detach().double().numpy()
+        d = np.linalg.inv(P) @ T
+        if kind == "t":
+            return float(np.linalg.norm(d[:3, 3]))
+        return float(Rotation.from_matrix(d[:3, :3]).magnitude())
+
+    xi = torch.zeros(6, requires_grad=True)
+    before = err(xi.detach())
+    term.loss(init @ se3_exp(xi), 0).backward()
+    g = torch.zeros(6)
+    g[sl] = xi.grad[sl]
+    step = -g / g.norm() * 0.3 * before
+    return before, err(step)
+
+
+@pytest.mark.parametrize("kind", ["t", "r"])
+def test_one_step_moves_toward_true_pose(world, kind):
+    before, after = _step_error(world, kind, mode="default")
+    assert after < before, (before, after)
+
+
+def test_sparse_one_step_moves_toward_true_pose(world):
+    for kind in ("t", "r"):
+        before, after = _step_error(world, kind, mode="default", loss="sparse", sparse_pixels=1500)
+        assert after < before, (kind, before, after)
+
+
+def test_schedule_no_rgbd_read_on_event_only_frames(world):
+    """Honest modes never touch the RGB-D of a non-τ frame: SparseRGBD(strict=True) raises
+    on any such read, and the default-mode term runs frames 1..8 without it."""
+    _, ds = world
+    sparse = SparseRGBD(ds, TAU, strict=True)
+    with pytest.raises(AssertionError):
+        sparse.rgbd(3)
+    term = _term(world, mode="default")
+    assert term.active
+    assert term.depth_low is not None  # placed from the depth rendered at the guess
+    # the faithful mode's GT-depth leak reads the hidden frame through the inner dataset only
+    f = _term(world, mode="faithful")
+    assert f.active and f.depth_low is not None
