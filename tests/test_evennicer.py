@@ -237,3 +237,35 @@ def test_schedule_no_rgbd_read_on_event_only_frames(world):
     # the faithful mode's GT-depth leak reads the hidden frame through the inner dataset only
     f = _term(world, mode="faithful")
     assert f.active and f.depth_low is not None
+
+
+def test_system_run_never_reads_hidden_rgbd(world):
+    """A whole EvenNICER run (tiny sizes) on a SparseRGBD(strict=True) dataset: the mapper, the
+    tracker and the event term only see RGB-D on frames t % τ == 0 (a read elsewhere raises)."""
+    from evennicer.config.loader import load_config
+    from evennicer.slam.system import SLAM
+
+    model, ds = world
+    b = model.bound.numpy().round(3).tolist()
+    cfg = load_config("synthetic/tiny", ["events.enabled=true", f"events.rgbd_every={TAU}",
+                                         f"mapping.every_frame={TAU}", "events.scale=0.5",
+                                         f"grid.bound={b}", "output.mesh=false", "device=cpu",
+                                         "data.num_frames=7"])
+    reads: list[int] = []
+
+    class Spy(MemDataset):
+        def __init__(self, inner):
+            self.__dict__.update(inner.__dict__)
+
+        def __getitem__(self, i):
+            reads.append(i)
+            return MemDataset.__getitem__(self, i)
+
+    spy = Spy(ds)
+    spy.timestamps = ds.timestamps[:7]
+    slam = SLAM(cfg, spy, torch.device("cpu"), strict_rgbd=True)
+    assert slam.terms and isinstance(slam.terms[0], el.EventTerm)
+    out = slam.run()
+    assert out["status"] == "completed" and out["frames_processed"] == 7
+    assert slam.terms[0].window.ref_index == 5
+    assert set(range(7)) <= set(reads)
