@@ -141,6 +141,16 @@ def test_gaussian_blur_reflect_padding_and_gradient():
     assert torch.autograd.gradcheck(lambda z: gaussian_blur(z, 3, 0.8), (xt,))
 
 
+def test_gaussian_blur_kernel_larger_than_image_replicates_edges():
+    x = np.random.default_rng(4).random((2, 7, 9))
+    got = gaussian_blur(torch.from_numpy(x).float(), 15).numpy()
+    k = gaussian_kernel(15).double().numpy()
+    pad = np.pad(x, ((0, 0), (7, 7), (7, 7)), mode="edge")
+    ref = np.array([[[(pad[c, i:i + 15, j:j + 15] * k).sum() for j in range(9)] for i in range(7)]
+                    for c in range(2)])
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+
+
 def test_gaussian_blur_uint8_rounds_like_torchvision():
     k1 = gaussian_kernel(9)[4] / gaussian_kernel(9)[4].sum()  # the 1D kernel
     centre = float(k1[4])

@@ -112,6 +112,9 @@ class TrackingConfig:
     parametrization: str = opt("quat", choices=("quat", "se3"))
     best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
                          doc="post_step = the original's off-by-one")
+    best_pose_metric: str = opt("residual", choices=("residual", "loss"),
+                                doc="pick the best pose by the mean |depth| + w_color |colour| "
+                                    "residual of all valid rays, or by the loss (the original)")
     gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
     lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
     lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")

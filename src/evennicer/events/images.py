@@ -161,7 +161,9 @@ def gaussian_kernel(k: int, sigma: float | None = None, dtype: torch.dtype = tor
 
 def gaussian_blur(x: torch.Tensor, k: int, sigma: float | None = None) -> torch.Tensor:
     """Depthwise blur of (..., C, H, W) with reflect padding k // 2; differentiable.
-    Integer input is computed in float32 and returned as float32 (see :func:`gaussian_blur_uint8`)."""
+    Integer input is computed in float32 and returned as float32 (see :func:`gaussian_blur_uint8`).
+    An image no larger than the padding (reflect needs k // 2 < H and < W; e.g. a 15x15 kernel on
+    a 7x9 event image of a tiny scene) is padded by edge replication instead."""
     if not isinstance(x, torch.Tensor):
         x = torch.as_tensor(np.asarray(x))
     if not x.is_floating_point():
@@ -173,7 +175,7 @@ def gaussian_blur(x: torch.Tensor, k: int, sigma: float | None = None) -> torch.
     y = x.reshape(-1, c, shp[-2], shp[-1])
     ker = gaussian_kernel(k, sigma, dtype=x.dtype).to(x.device).expand(c, 1, k, k)
     p = k // 2
-    y = F.pad(y, [p, p, p, p], mode="reflect")
+    y = F.pad(y, [p, p, p, p], mode="reflect" if p < min(shp[-2], shp[-1]) else "replicate")
     y = F.conv2d(y, ker, groups=c)
     return y.reshape(shp)
 

@@ -19,6 +19,7 @@ class LossOut:
     loss: torch.Tensor
     depth_residual: float
     n_used: int
+    select: float = float("nan")
 
 
 def tracking_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Tensor,
@@ -48,7 +49,13 @@ def tracking_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Ten
     if w_color > 0:
         loss = loss + w_color * (gt_rgb - rgb).abs()[mask].sum()
     resid = float(err.detach()[mask].median())
-    return LossOut(loss, resid, n)
+    # Selection score for the best pose: the plain mean residual over every valid ray. Unlike the
+    # loss it does not reward poses that push rays out of the outlier mask or raise the variance.
+    with torch.no_grad():
+        select = err[valid].mean()
+        if w_color > 0:
+            select = select + w_color * (gt_rgb - rgb).abs()[valid].sum(-1).mean()
+    return LossOut(loss, resid, n, float(select))
 
 
 def mapping_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Tensor,

@@ -17,7 +17,10 @@ the GT depth are dropped; render with stage ``color`` and the GT depth; L = Σ |
 + w_color Σ |c−ĉ| with outlier masking (:func:`.losses.tracking_loss`). Extra terms add
 ``term.loss(c2w, iteration)``.
 
-Best pose (``tracking.best_pose``): ``pre_step`` evaluates each iteration's loss at the tensor
+Best pose (``tracking.best_pose``, scored by ``tracking.best_pose_metric``: ``residual`` = the
+mean |D−D̂| + w_color Σ|c−ĉ| over all valid rays on RGB-D frames (the default: the masked,
+variance-weighted loss rewards poses that push rays out of the mask), ``loss`` = the loss, as
+the original): ``pre_step`` evaluates each iteration's loss at the tensor
 *before* its step and keeps that tensor, plus one evaluation after the last step (no
 off-by-one); ``post_step`` reproduces the original: the loss is computed before the step but
 the tensor kept is the one after it (§6.4).
@@ -228,12 +231,15 @@ class Tracker:
         total = None
         resid = float("nan")
         n = 0
+        rgbd_sel = None
         if rgbd_f is not None:
             lo = rgbd_f(c2w)
             if lo is None:
                 return None
             total = lo.loss
             resid, n = lo.depth_residual, lo.n_used
+            if self.cfg.best_pose_metric == "residual":
+                rgbd_sel = torch.tensor(lo.select)
         sel = None
         for term in terms:
             t = term.loss(c2w, it)
@@ -241,7 +247,7 @@ class Tracker:
             if getattr(term, "select_by_term", False):
                 sel = t if sel is None else sel + t
         if sel is None:
-            sel = total
+            sel = rgbd_sel if rgbd_sel is not None else total
         return total, sel, resid, n
 
     def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr) -> TrackResult:
