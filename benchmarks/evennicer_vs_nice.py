@@ -50,7 +50,8 @@ METHODS = {
 #: one change each against ``default`` (what the default mode adds over ``paper``)
 ABLATIONS = {
     "abl_k9": ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"],
-    "abl_lr1x": ["events.event_only_lr=0.001"],
+    "abl_lr1x": ["events.event_only_lr=0.001"],  # = default (same lr); a determinism check
+    "abl_lr3x": ["events.event_only_lr=0.003"],
     "abl_ref_render": ["events.reference=render"],
     "abl_prior": ["events.motion_prior=0.05"],
     "abl_se3": ["tracking.parametrization=se3"],
@@ -206,6 +207,8 @@ def main() -> int:
             mo = motion(d, 5)
             log(f"{d.name}: {mo}")
             for m in args.methods:
+                if res_path.is_file():  # another process may have done it meanwhile
+                    rows = [json.loads(x) for x in res_path.read_text().splitlines() if x.strip()]
                 if any(r["scene"] == d.name and r["method"] == m for r in rows):
                     continue
                 log(f"run {m} on {d.name}")

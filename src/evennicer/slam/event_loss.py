@@ -78,13 +78,13 @@ MODE_PRESETS: dict[str, dict] = {
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, motion_prior=0.0),
-    # default = paper + coarse-to-fine kernels + a 3x step on event-only frames (Adam moves a
-    # parameter by about lr per iteration, so lr 1e-3 x 10 iterations cannot follow 1-2 cm of
-    # motion per frame); reference "render" and the motion prior measured worse (benchmarks).
+    # default = paper + coarse-to-fine kernels [15, 9, 5] (what benchmarks/evennicer_vs_nice.py
+    # measured as "default"); reference "render" measured worse in a first 21-frame room0 run.
+    # Larger event-only steps and the motion prior are options, not measured in the benchmark.
     "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
                     unblurred_weight=0.0, downsample="area", quantize_target=False,
                     select_by="total", best_pose="pre_step", render_depth="initial",
-                    reference="gt", event_only_iters=None, event_only_lr=0.003,
+                    reference="gt", event_only_iters=None, event_only_lr=None,
                     motion_prior=0.0),
 }
 
@@ -354,15 +354,28 @@ class EventTerm:
         self.init_t: torch.Tensor | None = None
 
     # -- protocol ------------------------------------------------------------
-    def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None) -> None:
+    def iterations(self, rgbd: bool, default_iters: int) -> int:
+        """Tracker iterations on this frame (slam.system asks): the resolved
+        ``event_only_iters`` on event-only frames when set, else ``default_iters``."""
+        if not rgbd and self.event_only_iters is not None:
+            return int(self.event_only_iters)
+        return int(default_iters)
+
+    def learning_rate(self, rgbd: bool, default_lr: float) -> float:
+        if not rgbd and self.event_only_lr is not None:
+            return float(self.event_only_lr)
+        return float(default_lr)
+
+    def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None,
+                    n_iters: int | None = None) -> None:
         """Before tracking frame t: add E_t to the window, prepare target and reference.
         ``ref`` (the tracker's ReferenceFrame) is only used on a rebuild; the window keeps
-        its own reference (set in :meth:`end_frame`)."""
+        its own reference (set in :meth:`end_frame`). ``n_iters``: the frame's iteration
+        count (for the coarse-to-fine schedule)."""
         t = int(frame.index)
         rgbd = frame.has_rgbd if rgbd is None else bool(rgbd)
-        self.n_iters = self.tracking_iters
-        if not rgbd and self.event_only_iters is not None:
-            self.n_iters = int(self.event_only_iters)
+        self.n_iters = self.iterations(rgbd, self.tracking_iters) if n_iters is None \
+            else int(n_iters)
         self._ref_scale = None
         self.active = False
         if t == 0:
