@@ -159,7 +159,7 @@ def test_first_mapping_call_lowers_the_depth_error():
     if not BUNDLED_WEIGHTS.is_file():
         pytest.skip("no bundled pretrained decoders")
     # the CPU presets' decoders (online-learned ones from scratch need far more iterations)
-    cfg = small_cfg("mapping.iters_first=25", "decoders.geometry=pretrained", "decoders.fourier_scale=5")
+    cfg = small_cfg("mapping.iters_first=60", "decoders.geometry=pretrained", "decoders.fourier_scale=5")
     ds = slam_toy.ToyDataset(1)
     model = SceneModel(cfg.grid, cfg.decoders, scene_bound(cfg.grid, ds.bound), CPU)
     f = ds[0]

@@ -31,6 +31,7 @@ SIZES = {
     "tiny": {
         "synth": {"preset": "room0", "frames": 16, "width": 64, "height": 48, "seed": 0, "speed": 2.0},
         "config": "synthetic/tiny",
+        "set": ["events.scale=0.5"],  # 0.15 of 64x48 would be a 7x9 event image
     },
 }
 METHODS = (  # name, tau, events
@@ -101,7 +102,7 @@ def main(args) -> int:
             shutil.rmtree(rd)
         say(f"[2/3] run {k + 1}/{len(METHODS)}: {name} at tau = {tau} -> {rd}")
         overrides = [f"data.path={ddir}", "data.dataset=synthetic", f"events.rgbd_every={tau}",
-                     "mapping.every_frame=5",
+                     "mapping.every_frame=5", *spec.get("set", []),
                      f"events.enabled={'true' if events else 'false'}"] + list(args.overrides)
         job = {"run_dir": str(rd), "config": spec["config"], "overrides": overrides,
                "eval_args": [], "eval_overrides": EVAL_SET[size]}

@@ -112,7 +112,7 @@ class TrackingConfig:
     parametrization: str = opt("quat", choices=("quat", "se3"))
     best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
                          doc="post_step = the original's off-by-one")
-    best_pose_metric: str = opt("residual", choices=("residual", "loss"),
+    best_pose_metric: str = opt("loss", choices=("loss", "residual"),
                                 doc="pick the best pose by the mean |depth| + w_color |colour| "
                                     "residual of all valid rays, or by the loss (the original)")
     gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
