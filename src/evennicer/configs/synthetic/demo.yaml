@@ -1,5 +1,5 @@
 # The demo's runs (160x90, 60 frames): the CPU preset with fewer iterations so that three runs
-# take a few minutes (tracking 8 iterations / 150 pixels, mapping 15 / 300, first frame 150).
+# take a few minutes (tracking 8 iterations / 150 pixels, mapping 15 / 300, first frame 300: 150 left the first map at ~27 cm median depth error).
 inherit_from: synthetic.yaml
 tracking:
   iters: 8
@@ -8,7 +8,7 @@ tracking:
   ignore_edge_h: 10
 mapping:
   iters: 15
-  iters_first: 150
+  iters_first: 300
   pixels: 300
   refine_iters: 50
 output:
