@@ -79,8 +79,9 @@ MODE_PRESETS: dict[str, dict] = {
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, motion_prior=0.0),
     # default = paper + coarse-to-fine kernels [15, 9, 5] (what benchmarks/evennicer_vs_nice.py
-    # measured as "default"); reference "render" measured worse in a first 21-frame room0 run.
-    # Larger event-only steps and the motion prior are options, not measured in the benchmark.
+    # measured as "default": better than paper on 2 of 4 scenes, mean ATE 3.97 vs 4.12 cm);
+    # reference "render" measured worse in a first 21-frame room0 run. Larger event-only steps,
+    # the motion prior and se(3) are options, not measured in the benchmark.
     "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
                     unblurred_weight=0.0, downsample="area", quantize_target=False,
                     select_by="total", best_pose="pre_step", render_depth="initial",
