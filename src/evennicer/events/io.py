@@ -25,7 +25,6 @@ N - 1 files; frame 0 gets zeros.
 from __future__ import annotations
 
 import contextlib
-import os
 import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -453,15 +452,9 @@ def write_event_png(path: str | Path, counts: np.ndarray) -> None:
 
 def read_event_png(path: str | Path) -> np.ndarray:
     """The loader's reading: cv2 BGR -> RGB [0, neg, pos] -> channels [1:] -> (2, H, W) int32."""
-    import cv2
+    from ..data.io import read_rgb
 
-    p = str(path)
-    if not os.path.isfile(p):
-        raise DataError(f"{p}: event PNG is missing")
-    img = cv2.imread(p, cv2.IMREAD_COLOR)
-    if img is None:
-        raise DataError(f"{p}: cannot decode event PNG")
-    rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    rgb = read_rgb(path)
     return np.ascontiguousarray(rgb[..., 1:].transpose(2, 0, 1)).astype(np.int32)
 
 
