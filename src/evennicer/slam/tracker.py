@@ -19,8 +19,8 @@ the GT depth are dropped; render with stage ``color`` and the GT depth; L = Σ |
 
 Best pose (``tracking.best_pose``, scored by ``tracking.best_pose_metric``: ``loss`` = the loss,
 as the original (default); ``residual`` = the mean |D−D̂| + w_color Σ|c−ĉ| over all valid rays on
-RGB-D frames, which does not reward poses that push rays out of the outlier mask, but measured
-worse on a 30-frame synthetic run: 4.9 vs 2.5 cm ATE): ``pre_step`` evaluates each
+RGB-D frames, which does not reward poses that push rays out of the outlier mask, but gave a
+worse trajectory in one short synthetic trial, so it is not the default): ``pre_step`` evaluates each
 iteration's loss at the tensor *before* its step and keeps that tensor, plus one evaluation
 after the last step (no off-by-one); ``post_step`` reproduces the original: the loss is
 computed before the step but the tensor kept is the one after it (§6.4).

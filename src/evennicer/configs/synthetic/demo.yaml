@@ -1,5 +1,6 @@
 # The demo's runs (160x90, 60 frames): the CPU preset with fewer iterations so that three runs
-# take a few minutes (tracking 8 iterations / 150 pixels, mapping 15 / 300, first frame 300: 150 left the first map at ~27 cm median depth error).
+# take a few minutes (tracking 8 iterations / 150 pixels, mapping 15 / 300, first frame 300:
+# 150 left the first map far from converged).
 inherit_from: synthetic.yaml
 tracking:
   iters: 8
