@@ -173,3 +173,21 @@ def test_first_mapping_call_lowers_the_depth_error():
     mp.map_frame(model, f.rgb, f.depth, f.c2w, [], first=True)
     assert mp.calls == 1
     assert depth_err() < 0.8 * e0
+
+
+def test_occupancy_loss_is_lowest_at_the_soft_target_profile():
+    from evennicer.slam.losses import occupancy_loss
+
+    tau = 0.02
+    z = torch.linspace(1.8, 2.2, 41, dtype=torch.float64).expand(3, -1).clone()
+    d = torch.tensor([2.0, 2.0, 0.0], dtype=torch.float64)  # the D = 0 ray is ignored
+    exact = ((z - 2.0) / (10 * tau)).requires_grad_(True)  # sigmoid(10 raw) = target exactly
+    loss = occupancy_loss(exact, z, d, tau)
+    loss.backward()
+    inside = z[0] < 2.0 + 0.1
+    assert exact.grad[:2][:, inside].abs().max() < 1e-12  # a minimum in every used sample
+    assert exact.grad[2].abs().max() == 0 and exact.grad[:2][:, ~inside].abs().max() == 0
+    step = torch.where(z > 2.0, 1.0, -1.0)  # a step narrower than the samples costs more
+    assert float(occupancy_loss(step, z, d, tau)) > float(loss) + 0.1
+    shifted = (z - 2.05) / (10 * tau)  # so does a surface 5 cm behind the measured one
+    assert float(occupancy_loss(shifted, z, d, tau)) > float(loss) + 0.1

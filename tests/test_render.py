@@ -201,3 +201,36 @@ def test_render_image_accepts_numpy_pose_and_lowres_depth():
     assert out.depth.shape == (24, 32) and torch.isfinite(out.depth).all()
     with pytest.raises(ValueError):
         render_image(m, cam, c2w, RenderingConfig(), depth=np.ones((5, 5), np.float32), scale=0.5)
+
+
+@pytest.mark.parametrize("eps", [1e-4, 1e-3])
+def test_pruned_rendering_matches_the_full_one(eps):
+    """The tracker's pruned pass (differentiable query only where a gradient can come from) gives
+    the full render's outputs and pose gradient, while querying far fewer samples."""
+    m = _plane_model("numba", torch.float32, slope=4.0).freeze()
+    cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
+    g = torch.Generator().manual_seed(1)
+    u = torch.randint(0, 16, (40,), generator=g).float()
+    v = torch.randint(0, 12, (40,), generator=g).float()
+    depth = torch.rand(40, generator=g) * 0.2 + 1.1
+    cfg = RenderingConfig(n_samples=16, n_surface=8)
+    calls = []
+    query = m.query
+    m.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
+    res = []
+    for prune in (0.0, eps):
+        calls.clear()
+        c2w = torch.eye(4)
+        c2w[:3, 3] = torch.tensor([0.1, -0.2, -0.9])
+        c2w.requires_grad_()
+        o, d = camera_rays(cam, c2w, u, v)
+        out = render_rays(m, o, d, depth, cfg, prune=prune)
+        loss = (out.depth - depth).abs().sum() + out.rgb.sum()
+        (gr,) = torch.autograd.grad(loss, c2w)
+        res.append((out, gr, list(calls)))
+    (full, g_full, c_full), (pr, g_pr, c_pr) = res
+    assert c_full == [40 * 24] and len(c_pr) == 2 and c_pr[1] < 0.6 * c_pr[0]
+    torch.testing.assert_close(pr.depth, full.depth, atol=50 * eps, rtol=0)
+    torch.testing.assert_close(pr.rgb, full.rgb, atol=50 * eps, rtol=0)
+    assert g_full.abs().sum() > 0
+    assert float((g_pr - g_full).abs().max()) < 0.02 * float(g_full.abs().max())

@@ -115,6 +115,9 @@ class TrackingConfig:
     best_pose_metric: str = opt("loss", choices=("loss", "residual"),
                                 doc="pick the best pose by the mean |depth| + w_color |colour| "
                                     "residual of all valid rays, or by the loss (the original)")
+    prune_eps: float = opt(1e-4, lo=0.0, hi=0.1,
+                           doc="differentiable decoder pass only at samples whose gradient can exceed "
+                               "this (render.prune_mask); 0 = every sample")
     gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
     lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
     lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")
@@ -144,6 +147,9 @@ class MappingConfig:
     lr_middle: float = opt(0.1, lo=0.0, doc="middle grid lr in the middle stage")
     lr_fine_stage: float = opt(0.005, lo=0.0, doc="middle+fine grid lr in fine/color stages")
     lr_color: float = opt(0.005, lo=0.0, doc="color grid and color decoder lr")
+    w_occupancy: float = opt(0.0, lo=0.0, doc="weight of the soft occupancy BCE along rays "
+                             "(losses.occupancy_loss; 0 = NICE-SLAM's loss)")
+    occupancy_softness: float = opt(0.02, lo=1e-4, doc="tau (m) of its target sigmoid((z - D) / tau)")
 
 
 @dataclass

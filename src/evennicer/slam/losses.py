@@ -68,3 +68,24 @@ def mapping_loss(gt_depth: torch.Tensor, gt_rgb: torch.Tensor, depth: torch.Tens
     if use_color and w_color > 0:
         loss = loss + w_color * (gt_rgb - rgb).abs().sum()
     return loss
+
+
+def occupancy_loss(raw: torch.Tensor, z: torch.Tensor, gt_depth: torch.Tensor, tau: float,
+                   band: float | None = None) -> torch.Tensor:
+    """Direct occupancy supervision along the rays (not in NICE-SLAM; ``mapping.w_occupancy``).
+
+    raw (N, S) logits at ray parameters z (N, S), gt_depth (N,). Target alpha
+    y = sigmoid((z - D) / tau): free space in front of the measured surface, occupied behind it,
+    a logistic ramp of width ~4 tau in between. BCE of sigmoid(10 raw) against y, summed over rays
+    with D > 0 of the mean over their samples with z < D + band (default max(5 tau, 5 cm); the
+    space far behind a surface is unobserved). Keeps the occupancy a smooth function of depth,
+    so the rendered depth stays differentiable in the camera pose (a step narrower than the
+    sample spacing gives the tracker no depth gradient).
+    """
+    band = max(5.0 * tau, 0.05) if band is None else band
+    d = gt_depth[:, None]
+    valid = (gt_depth > 0)[:, None] & (z < d + band)
+    y = torch.sigmoid((z - d) / tau)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(10.0 * raw, y, reduction="none")
+    per_ray = (bce * valid).sum(-1) / valid.sum(-1).clamp(min=1)
+    return per_ray.sum()

@@ -38,7 +38,7 @@ import torch
 from ..config import DecodersConfig, MappingConfig, RenderingConfig
 from ..geometry import PinholeCamera, c2w_to_tensor, camera_rays, inv_se3, project, tensor_to_c2w
 from .keyframes import CURRENT, Keyframe, build_window
-from .losses import mapping_loss
+from .losses import mapping_loss, occupancy_loss
 
 STAGES = ("middle", "fine", "color")
 
@@ -281,6 +281,9 @@ class Mapper:
                 out = render_rays(model, o[keep], d[keep], gd[keep], self.render_cfg, stage=stage)
                 loss = mapping_loss(gd[keep], gc[keep], out.depth, out.rgb, cfg.w_color,
                                     use_color=stage == "color")
+                if cfg.w_occupancy > 0:
+                    loss = loss + cfg.w_occupancy * occupancy_loss(out.raw, out.z, gd[keep],
+                                                                   cfg.occupancy_softness)
                 if not torch.isfinite(loss):
                     continue
                 loss.backward()

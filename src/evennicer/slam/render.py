@@ -23,13 +23,15 @@ ZERO_DEPTH_LO = 0.001  # m, surface samples of d = 0 rays span [0.001, max d]
 
 @dataclass
 class RenderOut:
-    """depth (N,), rgb (N, 3), depth_var (N,), weights (N, S) or None (full images), z (N, S)."""
+    """depth (N,), rgb (N, 3), depth_var (N,); per sample (None for full images): weights (N, S),
+    z (N, S), raw (N, S) occupancy logits (alpha = sigmoid(10 raw))."""
 
     depth: torch.Tensor
     rgb: torch.Tensor
     depth_var: torch.Tensor
     weights: torch.Tensor | None = None
     z: torch.Tensor | None = None
+    raw: torch.Tensor | None = None
 
 
 def ray_box_exit(rays_o: torch.Tensor, rays_d: torch.Tensor, bound: torch.Tensor,
@@ -97,26 +99,53 @@ def composite(raw: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor) -> RenderOu
     depth = (w * z).sum(-1)
     color = (w[..., None] * rgb).sum(-2)
     var = (w * (z - depth[:, None]) ** 2).sum(-1)
-    return RenderOut(depth=depth, rgb=color, depth_var=var, weights=w, z=z)
+    return RenderOut(depth=depth, rgb=color, depth_var=var, weights=w, z=z, raw=raw)
 
 
 def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.Tensor | None,
                 cfg: RenderingConfig, stage: str = "color", grids: dict | None = None,
                 depth_max: float | torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> RenderOut:
+                generator: torch.Generator | None = None, prune: float = 0.0) -> RenderOut:
     """Render rays o (N, 3), d (N, 3) with the scene ``model`` (``query(points, stage)``).
 
     depth (N,) metres or None (no surface samples). The samples z are pose-independent (computed
     from detached rays), so the pose gradient flows only through ``p = o + z d``.
-    Returns depth (N,), rgb (N, 3), depth_var (N,), weights (N, S).
+
+    ``prune`` > 0 (the tracker, map frozen): a gradient-free pass of the occupancy decoders first,
+    then the full, differentiable query only at samples that can carry a gradient: transmittance
+    T > prune and either alpha (1 - alpha) > prune (the occupancy still responds to the point) or
+    weight > prune. The other samples keep their no-grad occupancy and zero colour; their
+    contribution to the outputs and gradients is below ``prune`` (see :func:`prune_mask`).
+    Returns depth (N,), rgb (N, 3), depth_var (N,), weights (N, S), raw (N, S).
     """
     with torch.no_grad():
         far_bb = ray_box_exit(rays_o.detach(), rays_d.detach(), model.bound)
         z = sample_depths(far_bb, None if depth is None else depth.detach(), cfg, depth_max, generator)
     n, s = z.shape
     pts = rays_o[:, None, :] + rays_d[:, None, :] * z[..., None]
-    raw, rgb = model.query(pts.reshape(-1, 3), stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
+    flat = pts.reshape(-1, 3)
+    if prune <= 0 or not flat.requires_grad or stage == "coarse":
+        raw, rgb = model.query(flat, stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
+        return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+    with torch.no_grad():
+        geo = "fine" if stage == "color" else stage
+        raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
+        idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
+    raw_k, rgb_k = model.query(flat[idx], stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
+    raw = raw0.index_put((idx,), raw_k)
+    rgb = flat.new_zeros(n * s, 3).index_put((idx,), rgb_k)
     return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+
+
+def prune_mask(raw: torch.Tensor, eps: float) -> torch.Tensor:
+    """(N, S) bool: the samples of raw (N, S) whose gradient matters. With alpha = sigmoid(10 raw)
+    and exclusive transmittance T, a sample influences the composite through d alpha / d raw =
+    10 alpha (1 - alpha) (scaled by at most T) and through its colour weight alpha T; keep it
+    when T > eps and (alpha (1 - alpha) > eps or alpha T > eps)."""
+    a = torch.sigmoid(10.0 * raw)
+    t = torch.cumprod(1.0 - a + 1e-10, -1)
+    t = torch.cat([torch.ones_like(t[:, :1]), t[:, :-1]], -1)
+    return (t > eps) & ((a * (1.0 - a) > eps) | (a * t > eps))
 
 
 def image_pixels(camera: PinholeCamera, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, int, int]:
