@@ -48,6 +48,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--held-out", default="room0:2000,office2:2000",
                    help="PRESET:SEED scenes for the frozen-decoder check ('' = none)")
     p.add_argument("--fit-iters", type=int, default=300, help="grid-fitting iterations of the check")
+    p.add_argument("--softness", type=float, default=0.0,
+                   help="tau (m) of soft labels sigmoid((z - depth) / tau) near surfaces; 0 = binary")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     add_output_args(p)
@@ -80,12 +82,15 @@ def main(args: argparse.Namespace) -> int:
     overlap = {(p, s) for p, s in held} & {(p, s) for p in presets for s in seeds}
     if overlap:
         raise ConfigError(f"--held-out: {sorted(overlap)[0]} is also a training scene")
+    if not 0.0 <= args.softness <= 0.5:
+        raise ConfigError(f"--softness: expected metres in [0, 0.5], got {args.softness}")
     for name in ("views", "iters_middle", "iters_fine", "batch"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')}: expected a positive number")
     opts = PretrainOptions(presets=presets, seeds=seeds, views=args.views, width=w, height=h,
                            iters_middle=args.iters_middle, iters_fine=args.iters_fine, batch=args.batch,
-                           lr_grid=args.lr_grid, lr_decoder=args.lr_decoder, seed=args.seed)
+                           lr_grid=args.lr_grid, lr_decoder=args.lr_decoder, seed=args.seed,
+                           softness=args.softness)
     dec_cfg = cfg.decoders
     if args.fourier_scale is not None:
         dec_cfg = dataclasses.replace(dec_cfg, fourier_scale=args.fourier_scale)

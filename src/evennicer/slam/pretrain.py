@@ -3,8 +3,15 @@
 Every training scene (procedural rooms from :mod:`evennicer.data.synth`, seeds disjoint from the
 evaluation seeds) gets its own middle (0.32 m) and fine (0.16 m) feature grids; the grids of all
 scenes and the shared decoders are optimised jointly on occupancy samples along ground-truth
-camera rays: free space in front of the depth (label 0) and a thin shell 0.5-8 cm behind the
-surface (label 1), with BCE on sigmoid(10 raw), the renderer's alpha.
+camera rays: free space in front of the depth (label 0) and a thin shell behind the surface
+(label 1), with BCE on sigmoid(10 raw), the renderer's alpha.
+
+``softness`` tau (m) > 0 makes the labels soft near the surface: label = sigmoid((z - D) / tau)
+for a sample at z-depth z on a ray of depth D. Binary labels (tau = 0) teach a step from 0 to 1
+within a centimetre; the renderer's samples (every few cm) then see either 0 or 1, so the
+rendered depth is piecewise constant in the camera pose and the tracker gets no depth gradient.
+A logistic profile a few samples wide keeps the depth a smooth function of the pose (and its 0.5
+level, the mesh's iso-surface, stays on the surface).
 
 Stage 1 trains the middle decoder (and the middle grids) alone. Stage 2 freezes them and trains
 the fine decoder as a residual, the middle feature concatenated and detached.
@@ -49,6 +56,7 @@ class PretrainOptions:
     free_samples: int = 6  # per ray, uniform in [0.05 m, d - 3 cm], label 0
     near_samples: int = 2  # per ray, in [d - 5 cm, d - 0.5 cm], label 0
     behind_samples: int = 4  # per ray, in [d + 0.5 cm, d + 8 cm], label 1
+    softness: float = 0.0  # tau (m): soft labels sigmoid((z - d) / tau) near the surface; 0 = binary
     iters_middle: int = 1500
     iters_fine: int = 1000
     batch: int = 1024  # points per scene per iteration
@@ -75,12 +83,21 @@ def occupancy_samples(rays_o: np.ndarray, rays_d: np.ndarray, depth: np.ndarray,
     """
     n = len(depth)
     d = depth[:, None].astype(np.float64)
-    free = rng.uniform(0.0, 1.0, (n, opts.free_samples)) * np.maximum(d - 0.08, 0.0) + 0.05
-    near = d - rng.uniform(0.005, 0.05, (n, opts.near_samples))
-    behind = d + rng.uniform(0.005, 0.08, (n, opts.behind_samples))
-    z = np.concatenate([np.minimum(free, d - 0.03), near, behind], 1)
-    lab = np.concatenate([np.zeros((n, opts.free_samples + opts.near_samples)),
-                          np.ones((n, opts.behind_samples))], 1)
+    tau = float(opts.softness)
+    if tau > 0:  # a band of +-5 tau (at least 5 / 8 cm) around the surface, soft labels
+        front, back = max(0.05, 5 * tau), max(0.08, 5 * tau)
+        free = rng.uniform(0.0, 1.0, (n, opts.free_samples)) * np.maximum(d - front - 0.05, 0.0) + 0.05
+        near = d - rng.uniform(0.0, front, (n, opts.near_samples))
+        behind = d + rng.uniform(0.0, back, (n, opts.behind_samples))
+        z = np.concatenate([np.minimum(free, d - front), near, behind], 1)
+        lab = 1.0 / (1.0 + np.exp(-(z - d) / tau))
+    else:
+        free = rng.uniform(0.0, 1.0, (n, opts.free_samples)) * np.maximum(d - 0.08, 0.0) + 0.05
+        near = d - rng.uniform(0.005, 0.05, (n, opts.near_samples))
+        behind = d + rng.uniform(0.005, 0.08, (n, opts.behind_samples))
+        z = np.concatenate([np.minimum(free, d - 0.03), near, behind], 1)
+        lab = np.concatenate([np.zeros((n, opts.free_samples + opts.near_samples)),
+                              np.ones((n, opts.behind_samples))], 1)
     pts = rays_o[:, None, :] + rays_d[:, None, :] * z[..., None]
     return pts.reshape(-1, 3).astype(np.float32), lab.reshape(-1).astype(np.float32)
 
@@ -127,9 +144,10 @@ def _occupancy(dec: NiceDecoders, grids: list[FeatureGrids], pts: list[torch.Ten
 
 
 def bce_accuracy(raw: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, float]:
-    """BCE of sigmoid(10 raw) against labels (mean) and the accuracy of raw > 0."""
+    """BCE of sigmoid(10 raw) against labels in [0, 1] (mean) and the accuracy of raw > 0
+    against labels > 0.5."""
     loss = F.binary_cross_entropy_with_logits(ALPHA_SCALE * raw, labels)
-    acc = float(((raw > 0).float() == labels).float().mean())
+    acc = float(((raw > 0) == (labels > 0.5)).float().mean())
     return loss, acc
 
 
