@@ -75,6 +75,12 @@ def test_happy_path_of_each_command(tmp_path):
         "--set", "eval.depth_view_size=16", "--set", "eval.psnr_frames=1")
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["ate_rmse_cm"] >= 0
+    # --force starts afresh: no evaluation of the old run may survive next to the new one
+    cli("run", "synthetic/tiny", "--out", str(run), "--quiet", "--force", "--set", f"data.path={scene}",
+        "--set", "data.num_frames=3", "--set", "output.mesh_resolution=0.15")
+    assert not (run / "metrics.json").exists() and not (run / "report.md").exists()
+    assert not (run / "plots").exists()
+    assert json.loads((run / "summary.json").read_text())["frames_total"] == 3
 
     plan = json.loads(cli("bench", "smoke", "--out", str(tmp_path / "bench"), "--dry-run", "--json").stdout)
     assert plan["jobs"] >= 2 and not (tmp_path / "bench" / "status.json").exists()

@@ -11,7 +11,7 @@ from pathlib import Path
 from .common import add_config_args, add_output_args, emit, load
 
 RUN_FILES = ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "summary.json",
-             "mesh.ply")
+             "mesh.ply", "metrics.json", "report.md")  # what a run and its `evennicer eval` write
 
 
 def configure(p):
@@ -43,6 +43,7 @@ def main(args) -> int:
         for name in RUN_FILES:
             (out / name).unlink(missing_ok=True)
         shutil.rmtree(out / "ckpt", ignore_errors=True)
+        shutil.rmtree(out / "plots", ignore_errors=True)
     run_dir = RunDir.create(out, force=args.force, resume=args.resume)
     device = select_device(cfg.device)
     dataset = open_dataset(cfg.camera, cfg.data)
