@@ -2,7 +2,8 @@
 # camera.yaml gives the intrinsics and its meta.json the bound. Reduced from the paper's Replica
 # values (configs/replica/replica.yaml) so that a 300-frame run fits a 2-core CPU:
 #   rendering 16 + 8 samples (paper 32 + 16); tracking edge 20 px (paper 100 px at 1200x680);
-#   mapping 30 iterations / 500 pixels (paper 60 / 1000), first frame 300 (paper 1500),
+#   mapping 30 iterations / 500 pixels (paper 60 / 1000), first frame 600 (paper 1500; 300 left
+#   the first map far from converged),
 #   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
 #   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
 data:
@@ -24,7 +25,7 @@ tracking:
 mapping:
   every_frame: 5
   iters: 30
-  iters_first: 300
+  iters_first: 600
   pixels: 500
   window: 5
   keyframe_every: 50
