@@ -13,6 +13,10 @@ floor at z = 0, room centred on x = y = 0.
 Rendering casts k x k rays per pixel (regular sub-pixel grid) for the colour, which is their
 mean; depth is the z-depth of the ray through the pixel centre (exact, one ray), cast separately
 when k is even. Ray directions have camera-frame z = 1, so the hit parameter is the z-depth.
+A render is split into bands of pixel rows, each cast (Open3D, one thread per call) and textured
+(Numba kernels: hit point -> face coordinates and shading -> texture, grouped by texture type)
+on its own task of a small thread pool; the NumPy ``_colour_numpy`` is the reference the kernels
+are tested against.
 """
 
 from __future__ import annotations
@@ -24,12 +28,14 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
+from numba import njit
 
 from ...geometry import PinholeCamera
 from .shapes import PART_CYL_BOTTOM, PART_CYL_SIDE, PART_CYL_TOP, primitive_mesh, yaw_matrix
-from .textures import albedo
+from .textures import albedo, pack_textures, shade_grouped
 
-COLOUR_THREADS = 2  # texturing of one render is split over this many threads
+COLOUR_THREADS = 2  # casting and texturing of one render run on this many threads
+CHUNKS_PER_THREAD = 2  # bands of pixel rows per thread (balances costly and cheap parts of the image)
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
@@ -110,6 +116,143 @@ def _face_slot(kind: str, part: np.ndarray) -> np.ndarray:
     return np.zeros(len(part), np.int64)
 
 
+_GEO_CODES = {"box": 0, "room": 1, "cylinder": 2, "sphere": 3}
+_F = np.float32
+
+
+# per-slot geometry row (float64; float32 values stored exactly): kind, yawed, centre (3),
+# world->local rotation (3x3, row-major), local->world rotation (3x3), radius, face shading (6)
+_G_KIND, _G_YAW, _G_CTR, _G_RL, _G_RW, _G_RAD, _G_SHADE, _G_N = 0, 1, 2, 5, 14, 23, 24, 30
+_JIT = {"nogil": True, "cache": True, "error_model": "numpy"}
+
+
+@njit(**_JIT)
+def _shade(n0, n1, n2, geo, k):
+    """:func:`shading` of the local normal (n0, n1, n2) float32 turned to the world by slot ``k``'s
+    rotation."""
+    w0 = (n0 * _F(geo[k, _G_RW]) + n1 * _F(geo[k, _G_RW + 1])) + n2 * _F(geo[k, _G_RW + 2])
+    w1 = (n0 * _F(geo[k, _G_RW + 3]) + n1 * _F(geo[k, _G_RW + 4])) + n2 * _F(geo[k, _G_RW + 5])
+    w2 = (n0 * _F(geo[k, _G_RW + 6]) + n1 * _F(geo[k, _G_RW + 7])) + n2 * _F(geo[k, _G_RW + 8])
+    acc = _F(0.0)
+    for i in range(3):
+        lt = (w0 * _LIGHTS[i, 0] + w1 * _LIGHTS[i, 1]) + w2 * _LIGHTS[i, 2]
+        acc += max(lt, _F(0.0)) * _LIGHT_W[i]
+    return _AMBIENT + acc
+
+
+@njit(**_JIT)
+def _curved(lx, ly, lz, k, part, geo):
+    """s, t, shading of a local point on a cylinder or sphere (the rarer, costlier case)."""
+    r = _F(geo[k, _G_RAD])
+    if geo[k, _G_KIND] == 2.0:  # cylinder
+        side = part == PART_CYL_SIDE
+        if side:
+            s = np.arctan2(ly, lx) * r
+            t = lz
+        else:
+            s = lx
+            t = ly
+        h = max(np.hypot(lx, ly), _F(1e-12))
+        n0 = lx / h if side else _F(0.0)
+        n1 = ly / h if side else _F(0.0)
+        n2 = _F(1.0) if part == PART_CYL_TOP else (_F(-1.0) if part == PART_CYL_BOTTOM else _F(0.0))
+    else:  # sphere
+        h = max(np.sqrt((lx * lx + ly * ly) + lz * lz), _F(1e-12))
+        s = np.arctan2(ly, lx) * r
+        t = np.arcsin(min(max(lz / h, _F(-1.0)), _F(1.0))) * r
+        n0, n1, n2 = lx / h, ly / h, lz / h
+    return s, t, _shade(n0, n1, n2, geo, k)
+
+
+@njit(**_JIT)
+def _surface(x, y, z, k, part, geo):
+    """Surface coordinates s, t and shading (float32) of the world point (x, y, z) float32 on
+    texture slot ``k``, face ``part``: :func:`_face_coords` and :func:`shading` for one point, in the
+    same float32 operations. ``geo``: :meth:`Scene._slot_geometry`."""
+    lx = x - _F(geo[k, _G_CTR])
+    ly = y - _F(geo[k, _G_CTR + 1])
+    lz = z - _F(geo[k, _G_CTR + 2])
+    if geo[k, _G_YAW] != 0.0:
+        m = _G_RL
+        ax = (lx * _F(geo[k, m]) + ly * _F(geo[k, m + 1])) + lz * _F(geo[k, m + 2])
+        ay = (lx * _F(geo[k, m + 3]) + ly * _F(geo[k, m + 4])) + lz * _F(geo[k, m + 5])
+        az = (lx * _F(geo[k, m + 6]) + ly * _F(geo[k, m + 7])) + lz * _F(geo[k, m + 8])
+        lx, ly, lz = ax, ay, az
+    if geo[k, _G_KIND] <= 1.0:  # box, room: s, t = the two in-face axes (_S_AX, _T_AX)
+        axis = part >> 1  # part // 2 (part >= 0); a 64-bit division costs more than the rest here
+        s = ly if axis == 0 else lx
+        t = lz if axis < 2 else ly
+        return s, t, _F(geo[k, _G_SHADE + part])
+    return _curved(lx, ly, lz, k, part, geo)
+
+
+@njit(**_JIT)
+def _colour_points(pts, slot, part, geo, tex, out):
+    """out (N, 3) float32 = shaded colours of world points pts (N, 3) float32 on slots, parts (N,)."""
+    code, par, shp, nshp, table = tex
+    n = len(pts)
+    s = np.empty(n, np.float32)
+    t = np.empty(n, np.float32)
+    sh = np.empty(n, np.float32)
+    for i in range(n):
+        s[i], t[i], sh[i] = _surface(pts[i, 0], pts[i, 1], pts[i, 2], slot[i], part[i], geo)
+    shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, out)
+
+
+@njit(**_JIT)
+def _colour_pixels(o, t_hit, rays, prim, kk, hw, p0, p1, tri_slot, tri_part, geo, tex, out):
+    """Anti-aliased colour of pixels p0..p1: out[p] (float32, 3) = mean of the colours of the kk
+    sub-pixel rays j * hw + p (0 for a miss), summed in ray order as NumPy's mean over axis 0.
+    o (3,) float32 camera centre, t_hit (R,) float32 (inf: miss), rays (R, 6) float32 with the world
+    directions in columns 3..5, prim (R,) triangle ids; geo, tex: Scene._geo, Scene._tex."""
+    code, par, shp, nshp, table = tex
+    m = p1 - p0
+    n = kk * m
+    slot = np.empty(n, np.int64)
+    s = np.empty(n, np.float32)
+    t = np.empty(n, np.float32)
+    sh = np.empty(n, np.float32)
+    for j in range(kk):
+        for p in range(p0, p1):
+            q = j * hw + p
+            i = j * m + (p - p0)
+            th = t_hit[q]
+            if np.isfinite(th):
+                tri = prim[q]
+                k = tri_slot[tri]
+                slot[i] = k
+                s[i], t[i], sh[i] = _surface(o[0] + th * rays[q, 3], o[1] + th * rays[q, 4],
+                                             o[2] + th * rays[q, 5], k, tri_part[tri], geo)
+            else:
+                slot[i] = -1
+    col = np.zeros((n, 3), np.float32)
+    shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, col)
+    for p in range(m):
+        r = _F(0.0)
+        g = _F(0.0)
+        b = _F(0.0)
+        for j in range(kk):
+            r += col[j * m + p, 0]
+            g += col[j * m + p, 1]
+            b += col[j * m + p, 2]
+        out[p0 + p, 0] = _F(np.float64(r) / kk)
+        out[p0 + p, 1] = _F(np.float64(g) / kk)
+        out[p0 + p, 2] = _F(np.float64(b) / kk)
+
+
+@njit(**_JIT)
+def _fill_rays(dirs, R, o, buf):
+    """buf (N, 6) float32 = rays from o (3,) float32 along R (3, 3) float32 @ dirs (N, 3) float32, in
+    the float32 operations of :meth:`Scene.cast`."""
+    for q in range(len(dirs)):
+        d0, d1, d2 = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+        buf[q, 0] = o[0]
+        buf[q, 1] = o[1]
+        buf[q, 2] = o[2]
+        for i in range(3):
+            buf[q, 3 + i] = (d0 * R[i, 0] + d1 * R[i, 1]) + d2 * R[i, 2]
+
+
 class Scene:
     """Geometry, textures and (optionally) the camera trajectory of one synthetic scene.
 
@@ -174,6 +317,8 @@ class Scene:
             self._first_slot.append(len(self._slots))
             for tex in prim.get("faces") or [prim["tex"]]:
                 self._slots.append((i, tex))
+        self._tex = pack_textures([tex for _, tex in self._slots])
+        self._geo = self._slot_geometry()
         # ray casting uses the coarse mesh (planar facets not subdivided): the same surface as the
         # fine ground-truth mesh, with far fewer triangles
         v, f, self.tri_slot, self.tri_part = self._meshes(RAYCAST_EDGE)
@@ -183,6 +328,20 @@ class Scene:
         tm.triangle.indices = o3c.Tensor(f.astype(np.int32))
         self._rc = o3d.t.geometry.RaycastingScene()
         self._rc.add_triangles(tm)
+
+    def _slot_geometry(self) -> np.ndarray:
+        """Per-slot primitive rows (S, _G_N) float64 for :func:`_surface` (layout at ``_G_KIND``)."""
+        geo = np.zeros((len(self._slots), _G_N))
+        for k, (pi, _) in enumerate(self._slots):
+            prim, R = self._prims[pi], self._rot[pi]
+            geo[k, _G_KIND] = _GEO_CODES[prim["kind"]]
+            geo[k, _G_YAW] = prim.get("yaw", 0.0) != 0.0
+            geo[k, _G_CTR : _G_CTR + 3] = self._ctr32[pi]
+            geo[k, _G_RL : _G_RL + 9] = R.T.astype(np.float32).ravel()
+            geo[k, _G_RW : _G_RW + 9] = R.astype(np.float32).ravel()
+            geo[k, _G_RAD] = prim["size"][0] / 2
+            geo[k, _G_SHADE : _G_SHADE + 6] = self._face_shade[pi]
+        return geo
 
     @classmethod
     def from_dict(cls, d: dict, camera: PinholeCamera | None = None) -> Scene:
@@ -225,6 +384,15 @@ class Scene:
         return self._colour(points, self.tri_slot[tri_ids], self.tri_part[tri_ids])
 
     def _colour(self, points: np.ndarray, slot: np.ndarray, part: np.ndarray) -> np.ndarray:
+        """Shaded colour (N, 3) float32 of world points (N, 3) on texture slots and parts (N,)."""
+        points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+        out = np.empty((len(points), 3), dtype=np.float32)
+        slot = np.asarray(slot, np.int64)
+        _colour_points(points, slot, np.asarray(part, np.int64), self._geo, self._tex, out)
+        return out
+
+    def _colour_numpy(self, points: np.ndarray, slot: np.ndarray, part: np.ndarray) -> np.ndarray:
+        """:meth:`_colour` in NumPy with :func:`.textures.albedo` (the readable reference; slower)."""
         points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         n = len(points)
         out = np.empty((n, 3), dtype=np.float32)
@@ -292,31 +460,58 @@ class Scene:
         cache[key] = out
         return out
 
+    def _chunks(self, cam: PinholeCamera, k: int) -> list:
+        """The pixel ranges a render is split into, each with its own ray directions and buffer:
+        [(p0, p1, dirs (R, 3) float32, buf (R, 6) float32, extra)], R = (k^2 + extra) * (p1 - p0),
+        ray j * (p1 - p0) + i = sub-pixel ray j of pixel p0 + i; ``extra``: a last block of
+        pixel-centre rays for the depth (even k). Cached per thread and camera."""
+        key = ("chunks", cam, k)
+        cache = getattr(self._tls, "cache", None)
+        if cache is None:
+            cache = self._tls.cache = {}
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        d_all, extra, _ = self._dirs(cam, k)
+        hw = cam.height * cam.width
+        n_rays = len(d_all) // hw
+        n = COLOUR_THREADS * CHUNKS_PER_THREAD if hw * k * k >= 20000 else 1
+        edges = np.linspace(0, cam.height, n + 1).round().astype(int) * cam.width  # whole rows
+        blocks = d_all.reshape(n_rays, hw, 3)
+        out = []
+        for p0, p1 in zip(edges[:-1], edges[1:]):
+            d = np.ascontiguousarray(blocks[:, p0:p1].reshape(-1, 3))
+            out.append((int(p0), int(p1), d, np.empty((len(d), 6), dtype=np.float32), extra))
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = out
+        return out
+
     def cast(
         self, c2w: np.ndarray, dirs_cam: np.ndarray, buf: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast rays with camera-frame directions (N, 3) float32 from pose c2w (4, 4).
         Returns t (N,) float32 (inf on a miss), triangle ids (N,) int64 (-1 on a miss) and the
         world directions (N, 3). ``buf`` (N, 6) float32 is reused for the rays if given."""
-        c2w = np.asarray(c2w, dtype=np.float64)
+        dirs_cam = np.ascontiguousarray(dirs_cam, dtype=np.float32).reshape(-1, 3)
         if buf is None:
             buf = np.empty((len(dirs_cam), 6), dtype=np.float32)
-        cols = dirs_cam.T  # (3, N) views; columns of buf written one by one (no BLAS, no temporaries)
-        R = c2w[:3, :3].astype(np.float32)
-        tmp = np.empty(len(dirs_cam), dtype=np.float32)
-        for i in range(3):
-            np.multiply(cols[0], R[i, 0], out=tmp)
-            tmp += cols[1] * R[i, 1]
-            tmp += cols[2] * R[i, 2]
-            buf[:, 3 + i] = tmp
-        buf[:, :3] = c2w[:3, 3].astype(np.float32)
-        ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf))
-        t = ans["t_hit"].numpy()
-        ids = ans["primitive_ids"].numpy().astype(np.int64)
+        t, prim = self._cast_raw(c2w, dirs_cam, buf)
+        ids = prim.astype(np.int64)
         miss = ~np.isfinite(t)
         if miss.any():
             ids[miss] = -1
         return t, ids, buf[:, 3:]
+
+    def _cast_raw(
+        self, c2w: np.ndarray, dirs_cam: np.ndarray, buf: np.ndarray, nthreads: int = 0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cast` without the id conversion: t (N,) float32 (inf on a miss) and Open3D's
+        triangle ids (N,) uint32 (meaningless on a miss); the rays are left in ``buf`` (N, 6)."""
+        c2w = np.asarray(c2w, dtype=np.float64)
+        _fill_rays(dirs_cam, c2w[:3, :3].astype(np.float32), c2w[:3, 3].astype(np.float32), buf)
+        ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf), nthreads=nthreads)
+        return ans["t_hit"].numpy(), ans["primitive_ids"].numpy()
 
     def render(
         self, c2w: np.ndarray, camera: PinholeCamera | None = None, supersample: int = 2
@@ -328,45 +523,35 @@ class Scene:
         if cam is None:
             raise ValueError("render() needs a camera (this scene has none)")
         k = max(1, int(supersample))
-        dirs, extra, buf = self._dirs(cam, k)
+        kk = k * k
         c2w = np.asarray(c2w, dtype=np.float64)
-        t, ids, d_w = self.cast(c2w, dirs, buf)
+        R = c2w[:3, :3].astype(np.float32)
+        o = c2w[:3, 3].astype(np.float32)
         hw = cam.height * cam.width
-        n_sub = k * k * hw
-        if extra:
-            tc = t[n_sub:]
-        else:
-            mid = (k * k) // 2
-            tc = t[mid * hw : (mid + 1) * hw]
-        depth = np.where(np.isfinite(tc), tc, 0.0).astype(np.float32).reshape(cam.height, cam.width)
-        ts, ids_s = t[:n_sub], ids[:n_sub]
-        o = c2w[:3, 3]
-        col = np.zeros((n_sub, 3), dtype=np.float32)
-        ok = ids_s >= 0
-        hit = None if ok.all() else np.nonzero(ok)[0]  # None: every ray hit (a closed room)
-        self._colour_parallel(o.astype(np.float32), ts, d_w, ids_s, hit, col)
-        rgb = col.reshape(k * k, hw, 3).mean(0).reshape(cam.height, cam.width, 3).astype(np.float32)
-        return rgb, depth
+        rgb = np.empty((hw, 3), dtype=np.float32)
+        depth = np.empty(hw, dtype=np.float32)
+        chunks = self._chunks(cam, k)
+        mid = kk // 2
 
-    def _colour_parallel(self, o, ts, d_w, ids, hit, col) -> None:
-        """col[hit] = colour of the hits (``hit`` None: all rays, n = len(col)); split over
-        COLOUR_THREADS threads (NumPy releases the GIL)."""
-        n = len(col) if hit is None else len(hit)
-        n_chunks = COLOUR_THREADS if n >= 20000 else 1
+        def work(chunk) -> None:
+            p0, p1, dirs, buf, extra = chunk
+            m = p1 - p0
+            _fill_rays(dirs, R, o, buf)
+            # one Open3D thread per call: the chunks already run on COLOUR_THREADS threads
+            ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf), nthreads=1 if len(chunks) > 1 else 0)
+            t = ans["t_hit"].numpy()
+            prim = ans["primitive_ids"].numpy()
+            tc = t[kk * m :] if extra else t[mid * m : (mid + 1) * m]
+            depth[p0:p1] = np.where(np.isfinite(tc), tc, 0.0)
+            _colour_pixels(o, t, buf, prim, kk, m, 0, m, self.tri_slot, self.tri_part, self._geo, self._tex,
+                           rgb[p0:p1])
 
-        def work(sel) -> None:
-            col[sel] = self.surface_colour(o + ts[sel, None] * d_w[sel], ids[sel])
-
-        if hit is None:  # contiguous slices: views, no gathers
-            edges = np.linspace(0, n, n_chunks + 1).round().astype(int)
-            chunks = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
-        else:
-            chunks = np.array_split(hit, n_chunks)
-        if n_chunks == 1:
+        if len(chunks) == 1:
             work(chunks[0])
-            return
-        for f in [_pool().submit(work, c) for c in chunks]:
-            f.result()
+        else:  # Open3D and the colour kernel release the GIL
+            for f in [_pool().submit(work, c) for c in chunks]:
+                f.result()
+        return rgb.reshape(cam.height, cam.width, 3), depth.reshape(cam.height, cam.width)
 
     # ------------------------------------------------------------------ ground-truth mesh
     @property

@@ -13,7 +13,10 @@ Types: ``plain`` (low texture), ``noise`` (fractal blotches), ``wood`` (planks a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 _TABLE_N = 256
 _TABLE = np.random.default_rng(20231212).random((_TABLE_N, _TABLE_N)).astype(np.float32)
@@ -200,3 +203,374 @@ def _poster(tex: dict, s, t, ox, oy) -> np.ndarray:
     border = (np.abs(s) > hw - fr) | (np.abs(t) > hh - fr)
     out[border] = np.asarray(tex.get("cf", [0.1, 0.08, 0.06]), np.float32)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled evaluation (Numba). ``pack_textures`` turns texture dicts into tables;
+# ``shade_grouped`` evaluates them per point, following the NumPy code above operation by
+# operation: the same float32 operations in the same order (float64 where the NumPy code
+# promotes, as in ``stripes``), Python-float parameters rounded to float32 where NumPy rounds
+# them. Results can differ from NumPy's in the last bit where NumPy's own SIMD sin/pow differ
+# from libm's. The NumPy functions stay the readable reference the tests compare against.
+
+CODES = {"plain": 0, "noise": 1, "wood": 2, "tiles": 3, "stripes": 4, "checker": 5, "speckle": 6,
+         "poster": 7}
+SHAPE_CODES = {"disc": 0, "rect": 1, "band": 2}
+N_PARAM = 24
+MAX_OCTAVES = 8
+
+
+def _octave_tables() -> np.ndarray:
+    """(4, MAX_OCTAVES + 1) float32: rows frequency, x shift, amplitude per octave, and the
+    normaliser (sum of amplitudes) per octave count, as :func:`fbm` computes them in Python floats."""
+    out = np.zeros((4, MAX_OCTAVES + 1), np.float32)
+    amp, tot, f = 1.0, 0.0, 1.0
+    for i in range(MAX_OCTAVES):
+        out[0, i], out[1, i], out[2, i] = f, 17.0 * f, amp
+        tot += amp
+        out[3, i + 1] = tot
+        amp *= 0.5
+        f *= 2.03
+    return out
+
+
+OCTAVES = _octave_tables()
+
+
+def _rgb(c) -> list[float]:
+    return [float(x) for x in c]
+
+
+def _params(tex: dict) -> tuple[list[float], list[list[float]]]:
+    """Parameter row (Python floats, in the order the ``_k_*`` kernels read them) and shape rows."""
+    kind = tex["type"]
+    ox, oy = _offset(tex.get("seed", 0))
+    p = [ox, oy]
+    shapes: list[list[float]] = []
+    if kind == "plain":
+        p += [tex.get("scale", 0.6), tex.get("amp", 0.08), *_rgb(tex["c"])]
+    elif kind == "noise":
+        oct_ = int(tex.get("octaves", 3))
+        if not 1 <= oct_ <= MAX_OCTAVES:
+            raise ValueError(f"noise octaves {oct_} outside 1..{MAX_OCTAVES}")
+        p += [tex.get("scale", 0.25), oct_, tex.get("contrast", 2.5), *_rgb(tex["c1"]), *_rgb(tex["c2"])]
+    elif kind == "wood":
+        p += [1.0 if tex.get("along", "s") == "t" else 0.0, tex.get("plank", 0.18), tex.get("grain", 35.0),
+              tex.get("length", 1.2), tex.get("gap", 0.04), *_rgb(tex["c1"]), *_rgb(tex["c2"])]
+    elif kind == "tiles":
+        p += [tex.get("size", 0.3), tex.get("grout", 0.008), 1.0 if tex.get("checker", False) else 0.0,
+              *_rgb(tex["c1"]), *_rgb(tex["c2"]), *_rgb(tex.get("cg", [0.75, 0.75, 0.72]))]
+    elif kind == "stripes":
+        ang = tex.get("angle", 0.0)
+        p += [float(np.cos(ang)), float(np.sin(ang)), tex.get("period", 0.1), tex.get("contrast", 3.0),
+              *_rgb(tex["c1"]), *_rgb(tex["c2"])]
+    elif kind == "checker":
+        p += [tex.get("size", 0.2), *_rgb(tex["c1"]), *_rgb(tex["c2"])]
+    elif kind == "speckle":
+        dot = tex.get("dot", 0.03)
+        p += [tex.get("scale", 0.3), dot, tex.get("threshold", 0.82), ox * 3, oy * 3, *_rgb(tex["c1"]),
+              *_rgb(tex["c2"]), *_rgb(tex["c3"])]
+    elif kind == "poster":
+        hw, hh = (float(x) for x in tex["half"])
+        fr = tex.get("frame", 0.03)
+        p += [hw, hh, 2 * hw, 2 * hh, hw - fr, hh - fr, *_rgb(tex["bg"]), *_rgb(tex.get("bg2", tex["bg"])),
+              *_rgb(tex.get("cf", [0.1, 0.08, 0.06]))]
+        for sh in tex.get("shapes", []):
+            code = SHAPE_CODES.get(sh["kind"])
+            if code is None:
+                continue  # the NumPy code skips unknown shapes too
+            if code == 0:
+                geo = [sh["x"], sh["y"], (sh["r"] * min(hw, hh)) ** 2, 0.0]
+            elif code == 1:
+                geo = [sh["x"], sh["y"], sh["w"] / 2, sh["h"] / 2]
+            else:
+                geo = [sh["fx"], sh["fy"], sh["w"], 0.0]
+            shapes.append([float(code), *_rgb(sh["c"]), *(float(g) for g in geo)])
+    else:
+        raise ValueError(f"unknown texture type {kind!r}")
+    return [float(x) for x in p], shapes
+
+
+def pack_textures(texs: list[dict]) -> tuple:
+    """Tables for :func:`shade_grouped` of textures ``texs`` (S of them): code (S,) int32, params
+    (S, N_PARAM) float64, shapes (S, K, 8) float64, shape count (S,) int32, noise table (256*256,)
+    float32."""
+    rows = [_params(t) for t in texs]
+    k = max([len(sh) for _, sh in rows] + [1])
+    code = np.array([CODES[t["type"]] for t in texs], np.int32)
+    par = np.zeros((len(texs), N_PARAM))
+    shp = np.zeros((len(texs), k, 8))
+    nshp = np.zeros(len(texs), np.int32)
+    for i, (p, sh) in enumerate(rows):
+        par[i, : len(p)] = p
+        if sh:
+            shp[i, : len(sh)] = sh
+        nshp[i] = len(sh)
+    return code, par, shp, nshp, _FLAT
+
+
+_F = np.float32
+_M = np.int32(_TABLE_N - 1)
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _vnoise(table, x, y):
+    """:func:`value_noise` at one point (x, y float32)."""
+    xf = np.floor(x)
+    yf = np.floor(y)
+    fx = x - xf
+    fy = y - yf
+    xi = np.int32(xf)
+    yi = np.int32(yf)
+    r0 = (xi & _M) * np.int32(_TABLE_N)
+    r1 = ((xi + np.int32(1)) & _M) * np.int32(_TABLE_N)
+    c0 = yi & _M
+    c1 = (yi + np.int32(1)) & _M
+    wx = fx * fx
+    wx = wx * (_F(3.0) - _F(2.0) * fx)
+    wy = fy * fy
+    wy = wy * (_F(3.0) - _F(2.0) * fy)
+    a = table[r0 + c0]
+    b = table[r1 + c0]
+    c = table[r0 + c1]
+    d = table[r1 + c1]
+    top = (b - a) * wx + a
+    bot = (d - c) * wx + c
+    return (bot - top) * wy + top
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _fbm(table, x, y, n):
+    """:func:`fbm` at one point (x, y float32, n octaves)."""
+    out = _F(0.0)
+    for i in range(n):
+        f = OCTAVES[0, i]  # a global: frozen into the compiled code as a constant
+        out += OCTAVES[2, i] * _vnoise(table, x * f + OCTAVES[1, i], y * f)
+    return out / OCTAVES[3, n]
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _hash(table, i, j):
+    """:func:`cell_hash` of integer cells i, j (int64)."""
+    m = np.int64(_TABLE_N - 1)
+    return table[(i & m) * _TABLE_N + ((j * np.int64(7) + np.int64(3)) & m)]
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _mod(a, b):
+    """NumPy's float32 ``a % b`` (floored modulo from the exact fmod, as npy_divmodf)."""
+    m = np.fmod(a, b)
+    if m != _F(0.0) and (m < _F(0.0)) != (b < _F(0.0)):
+        m = m + b
+    return m
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _clip01(x):
+    return min(max(x, _F(0.0)), _F(1.0))
+
+
+_JIT = {"nogil": True, "cache": True, "error_model": "numpy"}
+# One small function per texture type, each called from a loop of its own in shade_grouped (where
+# LLVM inlines it). A single per-point function holding every type compiled to much slower code:
+# it was not inlined, and each call passed the tables as exploded array structs.
+
+
+@njit(**_JIT)
+def _k_plain(par, k, table, s, t):
+    ox, oy, sc = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2])
+    w = _fbm(table, s / sc + ox, t / sc + oy, 2) - _F(0.5)
+    m = _F(1.0) + _F(par[k, 3]) * w
+    return _F(par[k, 4]) * m, _F(par[k, 5]) * m, _F(par[k, 6]) * m
+
+
+@njit(**_JIT)
+def _mix3(par, k, i, w):
+    """c1 + (c2 - c1) * w with c1 = par[k, i:i+3], c2 = par[k, i+3:i+6] in float32 (``_mix``)."""
+    r = _F(par[k, i]) + (_F(par[k, i + 3]) - _F(par[k, i])) * w
+    g = _F(par[k, i + 1]) + (_F(par[k, i + 4]) - _F(par[k, i + 1])) * w
+    b = _F(par[k, i + 2]) + (_F(par[k, i + 5]) - _F(par[k, i + 2])) * w
+    return r, g, b
+
+
+@njit(**_JIT)
+def _k_noise(par, k, table, s, t):
+    ox, oy, sc = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2])
+    w = _fbm(table, s / sc + ox, t / sc + oy, int(par[k, 3]))
+    w = _clip01((w - _F(0.5)) * _F(par[k, 4]) + _F(0.5))
+    return _mix3(par, k, 5, w)
+
+
+@njit(**_JIT)
+def _k_wood(par, k, table, s, t):
+    ox, oy = _F(par[k, 0]), _F(par[k, 1])
+    if par[k, 2] != 0.0:
+        u, w = t, s
+    else:
+        u, w = s, t
+    plank = _F(par[k, 3])
+    pid = np.floor(w / plank)
+    pl = _hash(table, np.int64(pid), np.int64(11))
+    warp = _fbm(table, u * _F(1.3) + ox + pl * _F(50.0), w * _F(6.0) + oy, 3)
+    rings = np.abs(np.sin(_F(np.pi) * (_F(par[k, 4]) * (w + _F(0.08) * warp) + pl * _F(13.0))))
+    rr = rings ** _F(4.0)
+    tint = _F(0.85) + _F(0.3) * pl
+    mw = _F(0.65) * rr + _F(0.35) * _vnoise(table, u * _F(40.0) + ox, w * _F(3.0) + oy)
+    r, g, b = _mix3(par, k, 7, mw)
+    r, g, b = r * tint, g * tint, b * tint
+    length = _F(par[k, 5])
+    ue = _mod(u / length + pl * _F(3.7), _F(1.0))
+    wf = _mod(w / plank, _F(1.0))
+    if wf < _F(par[k, 6]) or ue * length < _F(0.006):
+        r, g, b = r * _F(0.45), g * _F(0.45), b * _F(0.45)
+    return r, g, b
+
+
+@njit(**_JIT)
+def _k_tiles(par, k, table, s, t):
+    ox, oy, sz = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2])
+    i = np.floor(s / sz)
+    j = np.floor(t / sz)
+    h = _hash(table, np.int64(i), np.int64(j))
+    if par[k, 4] != 0.0:
+        w = _mod(i + j, _F(2.0)) * _F(0.8) + _F(0.2) * h
+    else:
+        w = h
+    m = _F(0.92) + _F(0.16) * _fbm(table, s * _F(5.0) + ox, t * _F(5.0) + oy, 2)
+    r, g, b = _mix3(par, k, 5, w)
+    grout = _F(par[k, 3])
+    if s - i * sz < grout or t - j * sz < grout:
+        return _F(par[k, 11]), _F(par[k, 12]), _F(par[k, 13])
+    return r * m, g * m, b * m
+
+
+@njit(**_JIT)
+def _k_stripes(par, k, table, s, t):
+    """float64 from u on, as in NumPy (np.cos(angle) is a float64 scalar there)."""
+    ox, oy = _F(par[k, 0]), _F(par[k, 1])
+    u = np.float64(s) * par[k, 2] + np.float64(t) * par[k, 3]
+    nz = np.float64(_fbm(table, s * _F(3.0) + ox, t * _F(3.0) + oy, 2))
+    w = 0.5 + 0.5 * math.sin(2 * np.pi * u / par[k, 4] + 2.0 * nz)
+    w = min(max((w - 0.5) * par[k, 5] + 0.5, 0.0), 1.0)
+    r = np.float64(_F(par[k, 6])) + np.float64(_F(par[k, 9]) - _F(par[k, 6])) * w
+    g = np.float64(_F(par[k, 7])) + np.float64(_F(par[k, 10]) - _F(par[k, 7])) * w
+    b = np.float64(_F(par[k, 8])) + np.float64(_F(par[k, 11]) - _F(par[k, 8])) * w
+    return r, g, b
+
+
+@njit(**_JIT)
+def _k_checker(par, k, table, s, t):
+    ox, oy, sz = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2])
+    w = _mod(np.floor(s / sz) + np.floor(t / sz), _F(2.0))
+    m = _F(0.93) + _F(0.14) * _fbm(table, s * _F(4.0) + ox, t * _F(4.0) + oy, 2)
+    r, g, b = _mix3(par, k, 3, w)
+    return r * m, g * m, b * m
+
+
+@njit(**_JIT)
+def _k_speckle(par, k, table, s, t):
+    ox, oy, sc, dot = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2]), _F(par[k, 3])
+    if _vnoise(table, s / dot + _F(par[k, 5]), t / dot + _F(par[k, 6])) > _F(par[k, 4]):
+        return _F(par[k, 13]), _F(par[k, 14]), _F(par[k, 15])
+    return _mix3(par, k, 7, _fbm(table, s / sc + ox, t / sc + oy, 3))
+
+
+@njit(**_JIT)
+def _k_poster(par, shp, nshp, k, table, s, t):
+    ox, oy, hw, hh = _F(par[k, 0]), _F(par[k, 1]), _F(par[k, 2]), _F(par[k, 3])
+    if np.abs(s) > _F(par[k, 6]) or np.abs(t) > _F(par[k, 7]):  # the frame is painted last
+        return _F(par[k, 14]), _F(par[k, 15]), _F(par[k, 16])
+    x = (s + hw) / _F(par[k, 4])
+    y = (t + hh) / _F(par[k, 5])
+    for q in range(nshp - 1, -1, -1):  # the last shape painted that covers the point wins
+        kind = int(shp[k, q, 0])
+        if kind == 0:
+            dx = (x - _F(shp[k, q, 4])) * hw
+            dy = (y - _F(shp[k, q, 5])) * hh
+            m = dx * dx + dy * dy < _F(shp[k, q, 6])
+        elif kind == 1:
+            m = (np.abs(x - _F(shp[k, q, 4])) < _F(shp[k, q, 6])
+                 and np.abs(y - _F(shp[k, q, 5])) < _F(shp[k, q, 7]))
+        else:
+            m = np.abs(np.sin(_F(np.pi) * (x * _F(shp[k, q, 4]) + y * _F(shp[k, q, 5])))) < _F(shp[k, q, 6])
+        if m:
+            return _F(shp[k, q, 1]), _F(shp[k, q, 2]), _F(shp[k, q, 3])
+    yv = _clip01((t + hh) / _F(par[k, 5]))
+    m = _F(0.94) + _F(0.12) * _fbm(table, s * _F(8.0) + ox, t * _F(8.0) + oy, 2)
+    r, g, b = _mix3(par, k, 8, yv)
+    return r * m, g * m, b * m
+
+
+@njit(**_JIT)
+def _finish(r, g, b, sh, col, i):
+    """col[i] = clip(albedo * shading) as NumPy rounds it: clip(albedo) in its own precision,
+    the product rounded once to float32 (exact float64 product of float32 values)."""
+    shd = np.float64(sh)
+    col[i, 0] = _clip01(_F(np.float64(_clip01(r)) * shd))
+    col[i, 1] = _clip01(_F(np.float64(_clip01(g)) * shd))
+    col[i, 2] = _clip01(_F(np.float64(_clip01(b)) * shd))
+
+
+@njit(**_JIT)
+def _finish64(r, g, b, sh, col, i):
+    shd = np.float64(sh)
+    col[i, 0] = _clip01(_F(min(max(r, 0.0), 1.0) * shd))
+    col[i, 1] = _clip01(_F(min(max(g, 0.0), 1.0) * shd))
+    col[i, 2] = _clip01(_F(min(max(b, 0.0), 1.0) * shd))
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, col):
+    """col[i] (float32, 3) = clip(albedo(texture slot[i], s[i], t[i]) * sh[i]) for every i with
+    slot[i] >= 0 (others untouched): :func:`albedo` times the shading, as the NumPy code rounds it.
+    slot (N,) int64, s, t, sh (N,) float32, col (N, 3) float32; code ... table from
+    :func:`pack_textures`. The points are grouped by texture type (a counting sort) and each type
+    runs in a loop of its own."""
+    n = len(slot)
+    counts = np.zeros(8, np.int64)
+    for i in range(n):
+        if slot[i] >= 0:
+            counts[code[slot[i]]] += 1
+    start = np.zeros(9, np.int64)
+    for c in range(8):
+        start[c + 1] = start[c] + counts[c]
+    fill = start[:8].copy()
+    order = np.empty(start[8], np.int64)
+    for i in range(n):
+        if slot[i] >= 0:
+            c = code[slot[i]]
+            order[fill[c]] = i
+            fill[c] += 1
+    for q in range(start[0], start[1]):
+        i = order[q]
+        r, g, b = _k_plain(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[1], start[2]):
+        i = order[q]
+        r, g, b = _k_noise(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[2], start[3]):
+        i = order[q]
+        r, g, b = _k_wood(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[3], start[4]):
+        i = order[q]
+        r, g, b = _k_tiles(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[4], start[5]):
+        i = order[q]
+        rd, gd, bd = _k_stripes(par, slot[i], table, s[i], t[i])
+        _finish64(rd, gd, bd, sh[i], col, i)
+    for q in range(start[5], start[6]):
+        i = order[q]
+        r, g, b = _k_checker(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[6], start[7]):
+        i = order[q]
+        r, g, b = _k_speckle(par, slot[i], table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
+    for q in range(start[7], start[8]):
+        i = order[q]
+        k = slot[i]
+        r, g, b = _k_poster(par, shp, nshp[k], k, table, s[i], t[i])
+        _finish(r, g, b, sh[i], col, i)
