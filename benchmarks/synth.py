@@ -3,8 +3,9 @@
     python benchmarks/synth.py [--scene room0] [--renders 40] [--frames 500] [--skip-sequence]
 
 Prints: machine load, scene size, frames/s of ``Scene.render`` (supersample 2, the default, and 1),
-the split between ray casting and texturing, and the wall time of ``generate`` for ``--frames``
-frames (trajectory, renders, JPEG/PNG writing, mesh and metadata). Target: >= 10 frames/s on 2 cores.
+the split of its CPU time between ray casting and texturing, and the wall time of ``generate`` for
+``--frames`` frames (trajectory, renders, JPEG/PNG writing, mesh and metadata). Target: >= 10
+frames/s on 2 cores.
 """
 
 from __future__ import annotations
@@ -37,6 +38,37 @@ def _fps(scene, poses, k: int) -> tuple[float, float, float]:
     cpu = (time.process_time() - c0) / len(poses)
     times = np.asarray(times)
     return 1.0 / times.mean(), 1.0 / np.median(times), cpu
+
+
+def _split(scene, poses) -> tuple[float, float]:
+    """CPU ms per frame (this thread) of ray setup + Open3D casting and of the texturing kernel,
+    running the bands of ``Scene.render`` one after the other on this thread."""
+    import open3d.core as o3c
+
+    from evennicer.data.synth.scene import _colour_pixels, _fill_rays
+
+    bands = scene._chunks(scene.camera, 2)
+    rgb = np.empty((scene.camera.height * scene.camera.width, 3), np.float32)
+
+    def frame(p) -> tuple[float, float]:
+        R, o = p[:3, :3].astype(np.float32), p[:3, 3].astype(np.float32)
+        t_cast = t_col = 0.0
+        for p0, p1, dirs, buf, _ in bands:
+            t0 = time.thread_time()
+            _fill_rays(dirs, R, o, buf)
+            ans = scene._rc.cast_rays(o3c.Tensor.from_numpy(buf), nthreads=1)
+            t, prim = ans["t_hit"].numpy(), ans["primitive_ids"].numpy()
+            t1 = time.thread_time()
+            m = p1 - p0
+            _colour_pixels(o, t, buf, prim, 4, m, 0, m, scene.tri_slot, scene.tri_part, scene._geo,
+                           scene._tex, rgb[p0:p1])
+            t_cast += t1 - t0
+            t_col += time.thread_time() - t1
+        return t_cast, t_col
+
+    frame(poses[0])  # warm-up
+    times = np.array([frame(p) for p in poses])
+    return tuple(1000 * times.mean(0))
 
 
 def main() -> int:
@@ -72,13 +104,11 @@ def main() -> int:
             f"{mean_fps:.1f} frames/s (median {med_fps:.1f}); CPU {1000 * cpu:.0f} ms/frame "
             f"(= {1 / cpu:.1f} frames per CPU-second); {_load()}"
         )
-    dirs, _, buf = scene._dirs(scene.camera, 2)
-    tc = []
-    for p in poses[:10]:
-        t0 = time.perf_counter()
-        scene.cast(p, dirs, buf)
-        tc.append(time.perf_counter() - t0)
-    print(f"  of which ray casting (supersample 2): {1000 * np.mean(tc):.1f} ms per frame")
+    cast_ms, colour_ms = _split(scene, poses[:10])
+    print(
+        f"  split (supersample 2, one thread, CPU time): ray casting {cast_ms:.1f} ms, "
+        f"texturing {colour_ms:.1f} ms per frame"
+    )
     if not args.skip_sequence:
         with tempfile.TemporaryDirectory() as d:
             t0, c0 = time.perf_counter(), time.process_time()

@@ -366,6 +366,13 @@ def _mod(a, b):
 
 
 @njit(nogil=True, cache=True, error_model="numpy", inline="always")
+def _frac(a):
+    """NumPy's float32 ``a % 1.0``: fmod(a, 1) is a - trunc(a) exactly, and for a < 0 NumPy adds 1
+    with one rounding; a - floor(a) is the same exact value rounded once (and +0 for integers)."""
+    return a - np.floor(a)
+
+
+@njit(nogil=True, cache=True, error_model="numpy", inline="always")
 def _clip01(x):
     return min(max(x, _F(0.0)), _F(1.0))
 
@@ -413,14 +420,15 @@ def _k_wood(par, k, table, s, t):
     pl = _hash(table, np.int64(pid), np.int64(11))
     warp = _fbm(table, u * _F(1.3) + ox + pl * _F(50.0), w * _F(6.0) + oy, 3)
     rings = np.abs(np.sin(_F(np.pi) * (_F(par[k, 4]) * (w + _F(0.08) * warp) + pl * _F(13.0))))
-    rr = rings ** _F(4.0)
+    r2 = np.float64(rings) * np.float64(rings)  # exact
+    rr = _F(r2 * r2)  # rings ** 4 rounded as powf rounds it but for rare last-bit cases
     tint = _F(0.85) + _F(0.3) * pl
     mw = _F(0.65) * rr + _F(0.35) * _vnoise(table, u * _F(40.0) + ox, w * _F(3.0) + oy)
     r, g, b = _mix3(par, k, 7, mw)
     r, g, b = r * tint, g * tint, b * tint
     length = _F(par[k, 5])
-    ue = _mod(u / length + pl * _F(3.7), _F(1.0))
-    wf = _mod(w / plank, _F(1.0))
+    ue = _frac(u / length + pl * _F(3.7))
+    wf = _frac(w / plank)
     if wf < _F(par[k, 6]) or ue * length < _F(0.006):
         r, g, b = r * _F(0.45), g * _F(0.45), b * _F(0.45)
     return r, g, b
