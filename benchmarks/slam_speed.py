@@ -5,6 +5,13 @@ the colour decoder), points/s, for both lookup backends, float32 and bf16 autoca
 Default sizes: Replica room0 bound, grids 0.32 / 0.16 / 0.16 m x 32 channels, NICE decoders.
 
     python benchmarks/slam_speed.py [--iters 20] [--threads 1,2] [--backends numba,grid_sample]
+
+``--scene DIR`` (a dataset written by ``evennicer synth``) adds the tracker's own iteration on a
+real map: frame 0 is mapped at its GT pose (``--map-iters``, the CPU config synthetic/nice) and
+one full tracking iteration (200 random pixels, render, NICE loss, backward to the pose) of
+``Tracker.rgbd_loss_fn`` is timed on frame 1, with 48 (paper) and 24 (CPU config) samples per
+ray, pruning (``rendering.prune_eps``) off and on, float32 and bf16. The random-map figures above
+cannot show pruning: a random decoder is semi-transparent everywhere.
 """
 
 from __future__ import annotations
@@ -111,6 +118,51 @@ def bench_lookup(iters: int) -> None:
         print(f"lookup fwd+bwd to {what:<6} {n:>6} pts: " + " | ".join(row), flush=True)
 
 
+def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: int) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from evennicer.config import load_config
+    from evennicer.data import SparseRGBD, open_dataset
+    from evennicer.slam.mapper import Mapper
+    from evennicer.slam.model import SceneModel
+    from evennicer.slam.system import make_model, resolve_bound
+    from evennicer.slam.tracker import Tracker
+
+    torch.set_num_threads(threads)
+    cfg = load_config("synthetic/nice", [f"data.path={scene}", f"mapping.iters_first={map_iters}",
+                                         "mapping.w_occupancy=0.2"])
+    ds = open_dataset(cfg.camera, cfg.data)
+    dev = torch.device("cpu")
+    model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1)), dev)
+    f0, f1 = ds[0], ds[1]
+    t0 = time.perf_counter()
+    Mapper(cfg.mapping, cfg.decoders, cfg.rendering, ds.camera, dev).map_frame(
+        model, f0.rgb, f0.depth, f0.c2w, [], first=True)
+    print(f"tracking on a real map: {scene}, {ds.camera.width}x{ds.camera.height}, frame 0 mapped "
+          f"at GT ({map_iters} iterations, {time.perf_counter() - t0:.0f} s), {threads} threads")
+    c2w = torch.as_tensor(np.asarray(f1.c2w), dtype=torch.float32)
+    print(f"{'samples':>8} {'prune':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
+    for ns, nsurf in ((32, 16), (16, 8)):
+        for prune in (0.0, 1e-4):
+            for bf in (False, True):
+                rcfg = dataclasses.replace(cfg.rendering, n_samples=ns, n_surface=nsurf, autocast_bf16=bf,
+                                           prune_eps=prune)
+                tcfg = dataclasses.replace(cfg.tracking, pixels=200)
+                tr = Tracker(tcfg, rcfg, ds.camera, dev)
+                with model.frozen():
+                    fn = tr.rgbd_loss_fn(model, f1.rgb, f1.depth)
+
+                    def step(fn=fn):
+                        pose = c2w.clone().requires_grad_()
+                        fn(pose).loss.backward()
+
+                    w, c = time_it(step, iters)
+                print(f"{ns + nsurf:>8} {prune:>6g} {'bf16' if bf else 'fp32':>5} | {w:8.1f} {c:7.1f}",
+                      flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iters", type=int, default=20)
@@ -118,9 +170,18 @@ def main() -> None:
     ap.add_argument("--backends", default="numba,grid_sample")
     ap.add_argument("--bf16", default="0,1", help="0 = float32, 1 = bf16 autocast of the MLPs")
     ap.add_argument("--no-lookup", action="store_true", help="skip the lookup-only figures")
+    ap.add_argument("--scene", default=None, help="synthetic dataset dir: time the tracker on a real map")
+    ap.add_argument("--map-iters", type=int, default=300, help="first-frame mapping iterations (--scene)")
+    ap.add_argument("--only-scene", action="store_true", help="only the real-map figures")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
           f"{tuple(round(x, 2) for x in os.getloadavg())}")
+    if args.scene:
+        for nt in (int(x) for x in args.threads.split(",")):
+            bench_tracker_on_map(args.scene, args.map_iters, args.iters, nt)
+        if args.only_scene:
+            print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
+            return
     if not args.no_lookup:
         torch.set_num_threads(int(args.threads.split(",")[0]))
         bench_lookup(args.iters)

@@ -96,6 +96,10 @@ class RenderingConfig:
     perturb: bool = opt(False, doc="stratified jitter of the uniform samples")
     ray_batch: int = opt(20000, lo=1, doc="rays per chunk for full-image renders")
     autocast_bf16: bool = opt(False, doc="bf16 autocast of the MLPs on CPU")
+    prune_eps: float = opt(1e-4, lo=0.0, hi=0.1,
+                           doc="renders with a pose gradient only (tracking, event loss): the "
+                               "differentiable decoder pass only at samples whose gradient can "
+                               "exceed this (render.prune_mask); 0 = every sample")
 
 
 @dataclass
@@ -115,9 +119,6 @@ class TrackingConfig:
     best_pose_metric: str = opt("loss", choices=("loss", "residual"),
                                 doc="pick the best pose by the mean |depth| + w_color |colour| "
                                     "residual of all valid rays, or by the loss (the original)")
-    prune_eps: float = opt(1e-4, lo=0.0, hi=0.1,
-                           doc="differentiable decoder pass only at samples whose gradient can exceed "
-                               "this (render.prune_mask); 0 = every sample")
     gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
     lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
     lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")

@@ -478,12 +478,13 @@ class EventTerm:
         n = o.shape[0]
         b = max(1, int(self.render_cfg.ray_batch))
         if n <= b:
-            return render_rays(self.model, o, d, depth, self.render_cfg, stage="color")
+            return render_rays(self.model, o, d, depth, self.render_cfg, stage="color",
+                               prune=self.render_cfg.prune_eps)
         rgbs, depths = [], []
         for i in range(0, n, b):
             out = render_rays(self.model, o[i:i + b], d[i:i + b],
                               None if depth is None else depth[i:i + b], self.render_cfg,
-                              stage="color")
+                              stage="color", prune=self.render_cfg.prune_eps)
             rgbs.append(out.rgb)
             depths.append(out.depth)
         return _Out(torch.cat(rgbs), torch.cat(depths))
@@ -519,11 +520,13 @@ class EventTerm:
         self.depth_low = self._low_depth(depth_src, self.init_t)
 
     def _render_low(self, c2w: torch.Tensor, depth: torch.Tensor | None, grad: bool):
-        """The whole (h, w) image at ``scale`` (``render_image``: gradient-checkpointed chunks)."""
+        """The whole (h, w) image at ``scale`` (``render_image``; pruned when differentiable: the map
+        is frozen, only the pose has a gradient)."""
         from .render import render_image
 
         out = render_image(self.model, self.camera, c2w, self.render_cfg, depth=depth,
-                           scale=self.s.scale, grad=grad)
+                           scale=self.s.scale, grad=grad,
+                           prune=self.render_cfg.prune_eps if grad else 0.0)
         if tuple(out.rgb.shape[:2]) != (self.h, self.w):
             raise RuntimeError(f"event render is {tuple(out.rgb.shape[:2])}, expected "
                                f"{(self.h, self.w)}")

@@ -173,13 +173,15 @@ def _depth_at(depth: torch.Tensor, camera: PinholeCamera, u: np.ndarray, v: np.n
 
 def render_image(model, camera: PinholeCamera, c2w: torch.Tensor | np.ndarray, cfg: RenderingConfig,
                  depth: torch.Tensor | np.ndarray | None = None, scale: float = 1.0, grad: bool = False,
-                 stage: str = "color", grids: dict | None = None) -> RenderOut:
+                 stage: str = "color", grids: dict | None = None, prune: float = 0.0) -> RenderOut:
     """Render a whole image at ``scale`` in chunks of ``cfg.ray_batch`` rays.
 
     c2w (4, 4) (differentiable when ``grad``); depth (H, W) or (h, w) metres or None.
     Returns depth (h, w), rgb (h, w, 3), depth_var (h, w); weights None.
-    With ``grad=True`` every chunk is gradient-checkpointed: the forward keeps only the chunk
-    outputs and the backward recomputes one chunk at a time, so memory stays at one chunk's graph.
+    With ``grad=True`` and more than one chunk, every chunk is gradient-checkpointed: the forward
+    keeps only the chunk outputs and the backward recomputes one chunk at a time, so memory stays
+    at one chunk's graph (a single chunk keeps its graph: recomputing it would only cost time).
+    ``prune``: as in :func:`render_rays` (for renders whose only gradient is the pose's).
     """
     dev = model.device
     dt = model.grids["middle"].dtype  # float32 (float64 in gradient checks)
@@ -203,10 +205,10 @@ def render_image(model, camera: PinholeCamera, c2w: torch.Tensor | np.ndarray, c
             dc = None if d_all is None else d_all[sl]
 
             def chunk(o, dd, dc=dc):
-                r = render_rays(model, o, dd, dc, cfg, stage, grids=grids, depth_max=dmax)
+                r = render_rays(model, o, dd, dc, cfg, stage, grids=grids, depth_max=dmax, prune=prune)
                 return r.depth, r.rgb, r.depth_var
 
-            if grad and torch.is_grad_enabled() and rays_o.requires_grad:
+            if grad and torch.is_grad_enabled() and rays_o.requires_grad and h * w > cfg.ray_batch:
                 outs.append(checkpoint(chunk, rays_o[sl], rays_d[sl], use_reentrant=False))
             else:
                 outs.append(chunk(rays_o[sl], rays_d[sl]))

@@ -203,7 +203,7 @@ class Tracker:
             if not bool(keep.any()):
                 return None
             out = render_rays(model, o[keep], d[keep], gd[keep], self.render_cfg, stage="color",
-                              prune=cfg.prune_eps)
+                              prune=self.render_cfg.prune_eps)
             return tracking_loss(gd[keep], gc[keep], out.depth, out.rgb, out.depth_var,
                                  cfg.w_color, cfg.handle_dynamic)
 
