@@ -31,11 +31,25 @@ def _tail(text: str, n: int = 3) -> str:
     return " | ".join(lines[-n:])[-400:]
 
 
-def _call(cmd: list[str], log: Path, timeout: float | None) -> tuple[int, str]:
-    """Run ``cmd``; append its output to ``log``. Returns (exit code, last lines of stderr/stdout)."""
+def threads_per_job(jobs: int) -> int | None:
+    """CPU threads for each of ``jobs`` concurrent local jobs (None = leave torch's default).
+    Without it every subprocess starts one OpenMP thread per core and they oversubscribe the
+    machine, which on 2 cores made torch up to 40x slower (docs/benchmarks.md, SLAM speed)."""
+    if jobs <= 1:
+        return None
+    return max(1, (os.cpu_count() or 1) // jobs)
+
+
+def _call(cmd: list[str], log: Path, timeout: float | None, threads: int | None = None
+          ) -> tuple[int, str]:
+    """Run ``cmd``; append its output to ``log``. Returns (exit code, last lines of stderr/stdout).
+    ``threads`` sets OMP_NUM_THREADS (torch's intra-op threads, Numba's too) for the subprocess."""
     log.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    if threads:
+        env["OMP_NUM_THREADS"] = str(threads)
+        env["NUMBA_NUM_THREADS"] = str(threads)
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
         rc, out, err = p.returncode, p.stdout, p.stderr
@@ -50,7 +64,8 @@ def _call(cmd: list[str], log: Path, timeout: float | None) -> tuple[int, str]:
 def prepare_scene(task: dict) -> dict:
     """Make a synthetic scene (``evennicer synth``) and its events (``evennicer events``) if missing.
 
-    task: name, dataset_dir, synth (dict | None), events (bool), commands, log, timeout."""
+    task: name, dataset_dir, synth (dict | None), events (bool), events_args (list, optional extra
+    ``evennicer events`` arguments, e.g. ``["--upsample", "4"]``), commands, log, timeout."""
     t0 = time.time()
     ddir = Path(task["dataset_dir"])
     log = Path(task["log"])
@@ -63,7 +78,7 @@ def prepare_scene(task: dict) -> dict:
                 args += [f"--{k}", str(synth[k])]
         if synth.get("fast"):
             args.append("--fast")
-        rc, msg = _call(cmds["synth"] + ["synth"] + args, log, task.get("timeout"))
+        rc, msg = _call(cmds["synth"] + ["synth"] + args, log, task.get("timeout"), task.get("threads"))
         if rc != 0:
             return {"name": task["name"], "ok": False, "error": f"synth failed (exit {rc}): {msg}",
                     "seconds": time.time() - t0}
@@ -71,8 +86,8 @@ def prepare_scene(task: dict) -> dict:
         return {"name": task["name"], "ok": False, "error": f"{ddir}: dataset folder is missing",
                 "seconds": time.time() - t0}
     if task.get("events") and synth is not None and not (ddir / "events" / "event_images.h5").is_file():
-        cmd = cmds["events"] + ["events", str(ddir), "--force", "--quiet"]
-        rc, msg = _call(cmd, log, task.get("timeout"))
+        cmd = cmds["events"] + ["events", str(ddir), "--force", "--quiet", *task.get("events_args", [])]
+        rc, msg = _call(cmd, log, task.get("timeout"), task.get("threads"))
         if rc != 0:
             return {"name": task["name"], "ok": False, "error": f"events failed (exit {rc}): {msg}",
                     "seconds": time.time() - t0}
@@ -99,7 +114,7 @@ def run_job(task: dict) -> dict:
             args.append("--force")  # a failed earlier attempt without a checkpoint
         for o in job["overrides"]:
             args += ["--set", o]
-        rc, msg = _call(cmds["run"] + ["run"] + args, log, task.get("timeout"))
+        rc, msg = _call(cmds["run"] + ["run"] + args, log, task.get("timeout"), task.get("threads"))
         summary_ok = (rd / "summary.json").is_file()
         if rc != 0 and not summary_ok:
             out.update(error=f"run failed (exit {rc}): {msg}", seconds=time.time() - t0)
@@ -114,7 +129,7 @@ def run_job(task: dict) -> dict:
         args += ["--gt-mesh", job["gt_mesh"]]
     for o in job["eval_overrides"]:
         args += ["--set", o]
-    rc, msg = _call(cmds["eval"] + ["eval"] + args, log, task.get("timeout"))
+    rc, msg = _call(cmds["eval"] + ["eval"] + args, log, task.get("timeout"), task.get("threads"))
     if rc != 0 or not (rd / "metrics.json").is_file():
         out.update(error=f"eval failed (exit {rc}): {msg}", seconds=time.time() - t0)
         return out

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..runs import atomic_write_json, atomic_write_text
-from .jobs import default_commands, make_executor, prepare_scene, run_job
+from .jobs import default_commands, make_executor, prepare_scene, run_job, threads_per_job
 from .suite import Job, Suite, dump_suite, expand_jobs
 from .tables import collect, write_outputs
 
@@ -55,6 +55,7 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
     status_path = bench_dir / "status.json"
     status = json.loads(status_path.read_text()) if status_path.is_file() else {}
     ex = make_executor(executor, jobs, address) if todo else None  # nothing to run: no Ray start
+    threads = threads_per_job(jobs or 1) if executor == "local" else None
     try:
         # 1) scenes that a job still needs: synthesize, simulate events
         needed = {j.scene for j in todo}
@@ -66,7 +67,8 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
             ddir = next(j.dataset_dir for j in todo if j.scene == name)
             scene_tasks.append({"name": name, "dataset_dir": ddir, "synth": sc.synth,
                                 "events": needs_events[name], "commands": cmds,
-                                "log": str(logs / f"scene__{name}.log"), "timeout": timeout})
+                                "log": str(logs / f"scene__{name}.log"), "timeout": timeout,
+                                "threads": threads})
         bad_scenes: dict[str, str] = {}
         for task, res in (ex.map(prepare_scene, scene_tasks) if ex else ()):
             say(f"scene {task['name']}: {'ready' if res['ok'] else res['error']}")
@@ -81,7 +83,8 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
                 status[j.id] = {"ok": False, "error": err, "time": time.time()}
                 continue
             tasks.append({"id": j.id, "job": j.to_dict(), "commands": cmds,
-                          "log": str(logs / f"{_log_name(j.id)}.log"), "timeout": timeout})
+                          "log": str(logs / f"{_log_name(j.id)}.log"), "timeout": timeout,
+                          "threads": threads})
         for task, res in (ex.map(run_job, tasks) if ex else ()):
             status[task["id"]] = {"ok": res["ok"], "error": res.get("error"), "status": res.get("status"),
                                   "seconds": res.get("seconds"), "time": time.time()}
