@@ -36,6 +36,7 @@ from .textures import albedo, pack_textures, shade_grouped
 
 COLOUR_THREADS = 2  # casting and texturing of one render run on this many threads
 CHUNKS_PER_THREAD = 2  # bands of pixel rows per thread (balances costly and cheap parts of the image)
+CAST_THREADS = 1  # Open3D threads per band's cast (it holds the GIL meanwhile; 0: Open3D's choice)
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
@@ -124,6 +125,7 @@ _F = np.float32
 # world->local rotation (3x3, row-major), local->world rotation (3x3), radius, face shading (6)
 _G_KIND, _G_YAW, _G_CTR, _G_RL, _G_RW, _G_RAD, _G_SHADE, _G_N = 0, 1, 2, 5, 14, 23, 24, 30
 _JIT = {"nogil": True, "cache": True, "error_model": "numpy"}
+_BLOCK = 1024  # pixels per pass of the colour kernel
 
 
 @njit(**_JIT)
@@ -164,7 +166,7 @@ def _curved(lx, ly, lz, k, part, geo):
     return s, t, _shade(n0, n1, n2, geo, k)
 
 
-@njit(**_JIT)
+@njit(**_JIT, inline="always")
 def _surface(x, y, z, k, part, geo):
     """Surface coordinates s, t and shading (float32) of the world point (x, y, z) float32 on
     texture slot ``k``, face ``part``: :func:`_face_coords` and :func:`shading` for one point, in the
@@ -204,40 +206,43 @@ def _colour_pixels(o, t_hit, rays, prim, kk, hw, p0, p1, tri_slot, tri_part, geo
     """Anti-aliased colour of pixels p0..p1: out[p] (float32, 3) = mean of the colours of the kk
     sub-pixel rays j * hw + p (0 for a miss), summed in ray order as NumPy's mean over axis 0.
     o (3,) float32 camera centre, t_hit (R,) float32 (inf: miss), rays (R, 6) float32 with the world
-    directions in columns 3..5, prim (R,) triangle ids; geo, tex: Scene._geo, Scene._tex."""
+    directions in columns 3..5, prim (R,) triangle ids; geo, tex: Scene._geo, Scene._tex. Pixels go
+    in blocks of _BLOCK, so the per-ray buffers stay in cache."""
     code, par, shp, nshp, table = tex
-    m = p1 - p0
-    n = kk * m
+    n = kk * _BLOCK
     slot = np.empty(n, np.int64)
     s = np.empty(n, np.float32)
     t = np.empty(n, np.float32)
     sh = np.empty(n, np.float32)
-    for j in range(kk):
-        for p in range(p0, p1):
-            q = j * hw + p
-            i = j * m + (p - p0)
-            th = t_hit[q]
-            if np.isfinite(th):
-                tri = prim[q]
-                k = tri_slot[tri]
-                slot[i] = k
-                s[i], t[i], sh[i] = _surface(o[0] + th * rays[q, 3], o[1] + th * rays[q, 4],
-                                             o[2] + th * rays[q, 5], k, tri_part[tri], geo)
-            else:
-                slot[i] = -1
-    col = np.zeros((n, 3), np.float32)
-    shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, col)
-    for p in range(m):
-        r = _F(0.0)
-        g = _F(0.0)
-        b = _F(0.0)
+    col = np.empty((n, 3), np.float32)
+    for b0 in range(p0, p1, _BLOCK):
+        m = min(_BLOCK, p1 - b0)
         for j in range(kk):
-            r += col[j * m + p, 0]
-            g += col[j * m + p, 1]
-            b += col[j * m + p, 2]
-        out[p0 + p, 0] = _F(np.float64(r) / kk)
-        out[p0 + p, 1] = _F(np.float64(g) / kk)
-        out[p0 + p, 2] = _F(np.float64(b) / kk)
+            for i in range(m):
+                q = j * hw + b0 + i
+                r = j * m + i
+                th = t_hit[q]
+                col[r, 0] = col[r, 1] = col[r, 2] = _F(0.0)
+                if np.isfinite(th):
+                    tri = prim[q]
+                    k = tri_slot[tri]
+                    slot[r] = k
+                    s[r], t[r], sh[r] = _surface(o[0] + th * rays[q, 3], o[1] + th * rays[q, 4],
+                                                 o[2] + th * rays[q, 5], k, tri_part[tri], geo)
+                else:
+                    slot[r] = -1
+        shade_grouped(slot[: kk * m], s, t, sh, code, par, shp, nshp, table, col)
+        for i in range(m):
+            cr = _F(0.0)
+            cg = _F(0.0)
+            cb = _F(0.0)
+            for j in range(kk):
+                cr += col[j * m + i, 0]
+                cg += col[j * m + i, 1]
+                cb += col[j * m + i, 2]
+            out[b0 + i, 0] = _F(np.float64(cr) / kk)
+            out[b0 + i, 1] = _F(np.float64(cg) / kk)
+            out[b0 + i, 2] = _F(np.float64(cb) / kk)
 
 
 @njit(**_JIT)
@@ -531,14 +536,14 @@ class Scene:
         rgb = np.empty((hw, 3), dtype=np.float32)
         depth = np.empty(hw, dtype=np.float32)
         chunks = self._chunks(cam, k)
+        cast_threads = CAST_THREADS if len(chunks) > 1 else 0
         mid = kk // 2
 
         def work(chunk) -> None:
             p0, p1, dirs, buf, extra = chunk
             m = p1 - p0
             _fill_rays(dirs, R, o, buf)
-            # one Open3D thread per call: the chunks already run on COLOUR_THREADS threads
-            ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf), nthreads=1 if len(chunks) > 1 else 0)
+            ans = self._rc.cast_rays(o3c.Tensor.from_numpy(buf), nthreads=cast_threads)
             t = ans["t_hit"].numpy()
             prim = ans["primitive_ids"].numpy()
             tc = t[kk * m :] if extra else t[mid * m : (mid + 1) * m]
