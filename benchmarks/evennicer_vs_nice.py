@@ -65,7 +65,7 @@ SCENES = ["room0", "room1", "office0", "office2"]
 #: the demo preset's iterations, the event render at s = 0.3 (48x27 rays, the size the paper's
 #: s = 0.15 gives at 320x180).
 BENCH_SETS = ["tracking.iters=8", "tracking.pixels=150", "tracking.ignore_edge_w=10",
-              "tracking.ignore_edge_h=10", "mapping.iters=15", "mapping.iters_first=150",
+              "tracking.ignore_edge_h=10", "mapping.iters=15", "mapping.iters_first=300",
               "mapping.pixels=300", "mapping.refine_iters=50", "events.scale=0.3"]
 
 

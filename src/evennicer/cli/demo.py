@@ -25,8 +25,10 @@ from .common import add_output_args, emit
 # a few minutes on 2 CPU cores; the measured time is in docs/benchmarks.md.
 SIZES = {
     "default": {
-        "synth": {"preset": "room0", "frames": 60, "width": 160, "height": 90, "seed": 0, "speed": 2.0},
+        "synth": {"preset": "room0", "frames": 40, "width": 160, "height": 90, "seed": 0, "speed": 2.0},
         "config": "synthetic/demo",
+        # ESIM at 8 fixed sub-frames per interval instead of adaptive sampling: 5x cheaper here
+        "events_args": ["--upsample", "8"],
     },
     "tiny": {
         "synth": {"preset": "room0", "frames": 16, "width": 64, "height": 48, "seed": 0, "speed": 2.0},
@@ -40,8 +42,8 @@ METHODS = (  # name, tau, events
     ("EvenNICER-SLAM", 5, True),
 )
 EVAL_SET = {
-    "default": ["eval.mesh_samples=50000", "eval.depth_views=20", "eval.depth_view_size=64",
-                "eval.psnr_frames=3"],
+    "default": ["eval.mesh_samples=30000", "eval.depth_views=10", "eval.depth_view_size=64",
+                "eval.psnr_frames=2"],
     "tiny": ["eval.mesh_samples=5000", "eval.depth_views=3", "eval.depth_view_size=32",
              "eval.psnr_frames=1"],
 }
@@ -66,8 +68,9 @@ def cache_dir(arg: str | None) -> Path:
     return Path(base) / "evennicer"
 
 
-def scene_name(s: dict) -> str:
-    return f"{s['preset']}_{s['width']}x{s['height']}_{s['frames']}f_speed{s['speed']}_seed{s['seed']}"
+def scene_name(s: dict, events_args: list[str] | None = None) -> str:
+    name = f"{s['preset']}_{s['width']}x{s['height']}_{s['frames']}f_speed{s['speed']}_seed{s['seed']}"
+    return name + ("_" + "".join(a.strip("-") for a in events_args) if events_args else "")
 
 
 def main(args) -> int:
@@ -87,40 +90,55 @@ def main(args) -> int:
     cmds = default_commands()
     t_start = time.time()
 
-    ddir = cache_dir(args.cache) / "scenes" / scene_name(spec["synth"])
+    ddir = cache_dir(args.cache) / "scenes" / scene_name(spec["synth"], spec.get("events_args"))
     say(f"[1/3] scene {spec['synth']['preset']} ({spec['synth']['width']}x{spec['synth']['height']}, "
         f"{spec['synth']['frames']} frames) and its events -> {ddir}")
     res = prepare_scene({"name": "demo", "dataset_dir": str(ddir), "synth": spec["synth"], "events": True,
+                         "events_args": spec.get("events_args", []),
                          "commands": cmds, "log": str(out / "logs" / "scene.log"), "timeout": None})
     if not res["ok"]:
         raise EvennicerError(f"demo: {res['error']} (log: {out / 'logs' / 'scene.log'})")
 
-    rows = []
+    # the three runs: two at a time in separate processes on a multi-core CPU (one thread each, so
+    # they do not oversubscribe the cores), one after the other on a GPU
+    from ..bench.jobs import LocalExecutor, threads_per_job
+    from ..device import select_device
+
+    device = select_device(load_config(spec["config"], args.overrides).device)
+    n_par = 1 if device.type != "cpu" or (os.cpu_count() or 1) < 2 else 2
+    tasks, cached = [], {}
     for k, (name, tau, events) in enumerate(METHODS):
         rd = out / f"{'evennicer' if events else 'nice'}_tau{tau}"
         if args.force and rd.exists():
             shutil.rmtree(rd)
-        say(f"[2/3] run {k + 1}/{len(METHODS)}: {name} at tau = {tau} -> {rd}")
         overrides = [f"data.path={ddir}", "data.dataset=synthetic", f"events.rgbd_every={tau}",
                      "mapping.every_frame=5", *spec.get("set", []),
                      f"events.enabled={'true' if events else 'false'}"] + list(args.overrides)
         job = {"run_dir": str(rd), "config": spec["config"], "overrides": overrides,
                "eval_args": [], "eval_overrides": EVAL_SET[size]}
-        t0 = time.time()
         log = out / "logs" / f"{rd.name}.log"
-        if (rd / "metrics.json").is_file() and (rd / "summary.json").is_file():
-            say("      (finished earlier: reused; --force redoes it)")
-        else:
-            r = run_job({"id": name, "job": job, "commands": cmds, "log": str(log), "timeout": None})
-            if not r["ok"]:
-                raise EvennicerError(f"demo: {name} tau={tau}: {r['error']} (log: {log})")
+        done = (rd / "metrics.json").is_file() and (rd / "summary.json").is_file()
+        say(f"[2/3] run {k + 1}/{len(METHODS)}: {name} at tau = {tau} -> {rd}"
+            + ("  (finished earlier: reused; --force redoes it)" if done else ""))
+        cached[k] = done
+        tasks.append({"id": k, "job": job, "commands": cmds, "log": str(log), "timeout": None,
+                      "threads": threads_per_job(n_par), "name": name, "tau": tau})
+    results = {}
+    for task, r in LocalExecutor(n_par).map(run_job, [t for t in tasks if not cached[t["id"]]]):
+        if not r["ok"]:
+            raise EvennicerError(f"demo: {task['name']} tau={task['tau']}: {r['error']} (log: {task['log']})")
+        results[task["id"]] = r
+        say(f"      {task['name']} at tau = {task['tau']}: done ({r.get('seconds', 0):.0f} s)")
+    rows = []
+    for task in tasks:
+        rd = Path(task["job"]["run_dir"])
         m = json.loads((rd / "metrics.json").read_text())
         summ = json.loads((rd / "summary.json").read_text())
         rows.append({
-            "method": name, "tau": tau, "run_dir": str(rd), "status": summ.get("status"),
+            "method": task["name"], "tau": task["tau"], "run_dir": str(rd), "status": summ.get("status"),
             "failed_at": summ.get("failed_at"), "ate_rmse_cm": m.get("ate_rmse_cm"),
             "completion_ratio_pct": (m.get("mesh") or {}).get("completion_ratio_pct"),
-            "seconds": summ.get("seconds", time.time() - t0),
+            "seconds": summ.get("seconds"),
         })
     say("[3/3] results")
     table = format_table(rows)

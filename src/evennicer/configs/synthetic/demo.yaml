@@ -1,6 +1,7 @@
-# The demo's runs (160x90, 60 frames): the CPU preset with fewer iterations so that three runs
+# The demo's runs (160x90, 40 frames): the CPU preset with fewer iterations so that three runs
 # take a few minutes (tracking 8 iterations / 150 pixels, mapping 15 / 300, first frame 300:
-# 150 left the first map far from converged).
+# 150 left the first map far from converged; no final colour refinement, which took a third of a
+# run and only changes colours).
 inherit_from: synthetic.yaml
 tracking:
   iters: 8
@@ -11,6 +12,6 @@ mapping:
   iters: 15
   iters_first: 300
   pixels: 300
-  refine_iters: 50
+  color_refine: false
 output:
   mesh_resolution: 0.06

@@ -6,6 +6,9 @@
 #   the first map far from converged),
 #   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
 #   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
+# Not in NICE-SLAM: a soft occupancy BCE along the mapping rays (mapping.w_occupancy, tau 1.5 cm).
+# Without it the mapped occupancy becomes a step narrower than the samples: the rendered depth is
+# then piecewise constant in the pose and 3 cm off, and the tracker drifts (docs/benchmarks.md).
 data:
   dataset: synthetic
   path: data/synthetic/room0
@@ -31,6 +34,8 @@ mapping:
   keyframe_every: 50
   refine_iters: 100
   refine_outer: 5
+  w_occupancy: 0.2
+  occupancy_softness: 0.015
 output:
   ckpt_every: 50
   mesh_resolution: 0.04
