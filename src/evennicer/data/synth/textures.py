@@ -521,6 +521,7 @@ def _finish(r, g, b, sh, col, i):
 
 @njit(**_JIT)
 def _finish64(r, g, b, sh, col, i):
+    """:func:`_finish` for a float64 albedo (``stripes``): clipped and multiplied in float64."""
     shd = np.float64(sh)
     col[i, 0] = _clip01(_F(min(max(r, 0.0), 1.0) * shd))
     col[i, 1] = _clip01(_F(min(max(g, 0.0), 1.0) * shd))
