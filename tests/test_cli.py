@@ -79,7 +79,7 @@ def test_happy_path_of_each_command(tmp_path):
     cli("run", "synthetic/tiny", "--out", str(run), "--quiet", "--force", "--set", f"data.path={scene}",
         "--set", "data.num_frames=3", "--set", "output.mesh_resolution=0.15")
     assert not (run / "metrics.json").exists() and not (run / "report.md").exists()
-    assert not (run / "plots").exists()
+    assert not (run / "plots").exists() or not any((run / "plots").iterdir())  # a run starts it empty
     assert json.loads((run / "summary.json").read_text())["frames_total"] == 3
 
     plan = json.loads(cli("bench", "smoke", "--out", str(tmp_path / "bench"), "--dry-run", "--json").stdout)

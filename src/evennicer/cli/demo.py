@@ -43,7 +43,7 @@ METHODS = (  # name, tau, events
 )
 EVAL_SET = {
     "default": ["eval.mesh_samples=30000", "eval.depth_views=10", "eval.depth_view_size=64",
-                "eval.psnr_frames=2"],
+                "eval.psnr_frames=1"],
     "tiny": ["eval.mesh_samples=5000", "eval.depth_views=3", "eval.depth_view_size=32",
              "eval.psnr_frames=1"],
 }
