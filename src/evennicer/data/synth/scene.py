@@ -434,11 +434,16 @@ class Scene:
         return self.trajectory.pose_at(t)
 
     # ------------------------------------------------------------------ rendering
-    def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool, np.ndarray]:
-        key = (cam, k)
+    def _thread_cache(self) -> dict:
+        """This thread's cache of ray directions and buffers (renders run in several threads)."""
         cache = getattr(self._tls, "cache", None)
         if cache is None:
             cache = self._tls.cache = {}
+        return cache
+
+    def _dirs(self, cam: PinholeCamera, k: int) -> tuple[np.ndarray, bool, np.ndarray]:
+        key = (cam, k)
+        cache = self._thread_cache()
         hit = cache.get(key)
         if hit is not None:
             return hit
@@ -471,9 +476,7 @@ class Scene:
         ray j * (p1 - p0) + i = sub-pixel ray j of pixel p0 + i; ``extra``: a last block of
         pixel-centre rays for the depth (even k). Cached per thread and camera."""
         key = ("chunks", cam, k)
-        cache = getattr(self._tls, "cache", None)
-        if cache is None:
-            cache = self._tls.cache = {}
+        cache = self._thread_cache()
         hit = cache.get(key)
         if hit is not None:
             return hit
