@@ -165,7 +165,8 @@ def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, prog
     def render(i: int):
         return scene.render(poses[i], cam, supersample=supersample)
 
-    # two frames in flight: NumPy and Open3D release the GIL, so rendering overlaps the writing
+    # two frames in flight: the Numba kernels and NumPy release the GIL (Open3D holds it while it
+    # casts), so part of the rendering overlaps the writing
     with ThreadPoolExecutor(max_workers=RENDER_THREADS) as pool:
         pending = {}
         bar = tqdm(range(len(ts)), desc=f"synth {preset}", unit="frame", disable=not progress)

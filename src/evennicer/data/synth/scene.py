@@ -556,7 +556,7 @@ class Scene:
 
         if len(chunks) == 1:
             work(chunks[0])
-        else:  # Open3D and the colour kernel release the GIL
+        else:  # the kernels release the GIL, so one band colours while another is cast
             for f in [_pool().submit(work, c) for c in chunks]:
                 f.result()
         return rgb.reshape(cam.height, cam.width, 3), depth.reshape(cam.height, cam.width)
