@@ -188,6 +188,6 @@ def test_occupancy_loss_is_lowest_at_the_soft_target_profile():
     assert exact.grad[:2][:, inside].abs().max() < 1e-12  # a minimum in every used sample
     assert exact.grad[2].abs().max() == 0 and exact.grad[:2][:, ~inside].abs().max() == 0
     step = torch.where(z > 2.0, 1.0, -1.0)  # a step narrower than the samples costs more
-    assert float(occupancy_loss(step, z, d, tau)) > float(loss) + 0.1
+    assert float(occupancy_loss(step, z, d, tau)) > float(loss.detach()) + 0.1
     shifted = (z - 2.05) / (10 * tau)  # so does a surface 5 cm behind the measured one
-    assert float(occupancy_loss(shifted, z, d, tau)) > float(loss) + 0.1
+    assert float(occupancy_loss(shifted, z, d, tau)) > float(loss.detach()) + 0.1
