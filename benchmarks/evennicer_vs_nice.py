@@ -158,10 +158,10 @@ def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
             return "—"
         if r["status"] != "completed":
             return f"F({r['failed_at']})"
-        return f"{r['ate_cm']:.2f}"
+        return f"{r['ate_cm']:.2f} / {r['unaligned_cm']:.1f}"
 
     by = {(r["scene"], r["method"]): r for r in rows}
-    lines = ["ATE RMSE (cm; F(n) = lost after n frames), per scene:", "",
+    lines = ["ATE RMSE aligned / unaligned (cm; F(n) = lost after n frames), per scene:", "",
              "| method | " + " | ".join(scenes) + " | s/frame | track s: RGB-D / event-only frame |",
              "|---|" + "---|" * (len(scenes) + 2)]
     for m in methods:
