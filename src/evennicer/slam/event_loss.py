@@ -78,10 +78,10 @@ MODE_PRESETS: dict[str, dict] = {
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, motion_prior=0.0),
-    # default = paper + coarse-to-fine kernels [15, 9, 5] (what benchmarks/evennicer_vs_nice.py
-    # measured as "default": better than paper on 2 of 4 scenes, mean ATE 3.97 vs 4.12 cm);
-    # reference "render" measured worse in a first 21-frame room0 run. Larger event-only steps,
-    # the motion prior and se(3) are options, not measured in the benchmark.
+    # default = paper + coarse-to-fine kernels [15, 9, 5]; benchmarks/evennicer_vs_nice.py
+    # (docs/benchmarks.md) shows no consistent win over paper, and on the occupancy-loss maps
+    # neither beats constant-speed NICE-SLAM: this preset is open work (issue 7). Larger
+    # event-only steps, the motion prior and se(3) are options, not measured in the benchmark.
     "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
                     unblurred_weight=0.0, downsample="area", quantize_target=False,
                     select_by="total", best_pose="pre_step", render_depth="initial",
