@@ -26,8 +26,8 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
 * ``paper``: the paper's equations: blurred term only, area-sum events / area-mean image, float
   target; event-only frames render without GT depth (depth rendered at the initial guess places
   the surface samples); best pose by the total loss, pre-step.
-* ``default``: ``paper`` plus what measurably helped in ``benchmarks/evennicer_vs_nice.py``: see
-  the preset below and docs/benchmarks.md for the ablation.
+* ``default``: ``paper`` plus coarse-to-fine kernels (the paper's future work); whether it helps
+  is measured by ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md: not consistently).
 
 Deliberate differences from the original in every mode (§14 "X" items): int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
