@@ -533,8 +533,8 @@ def shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, col):
     """col[i] (float32, 3) = clip(albedo(texture slot[i], s[i], t[i]) * sh[i]) for every i with
     slot[i] >= 0 (others untouched): :func:`albedo` times the shading, as the NumPy code rounds it.
     slot (N,) int64, s, t, sh (N,) float32, col (N, 3) float32; code ... table from
-    :func:`pack_textures`. The points are grouped by texture type (a counting sort) and each type
-    runs in a loop of its own."""
+    :func:`pack_textures`. The points are grouped by texture type (a counting sort), then shaded in that
+    order."""
     n = len(slot)
     counts = np.zeros(8, np.int64)
     for i in range(n):
@@ -550,36 +550,26 @@ def shade_grouped(slot, s, t, sh, code, par, shp, nshp, table, col):
             c = code[slot[i]]
             order[fill[c]] = i
             fill[c] += 1
-    for q in range(start[0], start[1]):
-        i = order[q]
-        r, g, b = _k_plain(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[1], start[2]):
-        i = order[q]
-        r, g, b = _k_noise(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[2], start[3]):
-        i = order[q]
-        r, g, b = _k_wood(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[3], start[4]):
-        i = order[q]
-        r, g, b = _k_tiles(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[4], start[5]):
-        i = order[q]
-        rd, gd, bd = _k_stripes(par, slot[i], table, s[i], t[i])
-        _finish64(rd, gd, bd, sh[i], col, i)
-    for q in range(start[5], start[6]):
-        i = order[q]
-        r, g, b = _k_checker(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[6], start[7]):
-        i = order[q]
-        r, g, b = _k_speckle(par, slot[i], table, s[i], t[i])
-        _finish(r, g, b, sh[i], col, i)
-    for q in range(start[7], start[8]):
+    for q in range(start[8]):  # grouped by type, so the branch below is well predicted
         i = order[q]
         k = slot[i]
-        r, g, b = _k_poster(par, shp, nshp[k], k, table, s[i], t[i])
+        c = code[k]
+        if c == 4:  # stripes: a float64 albedo
+            rd, gd, bd = _k_stripes(par, k, table, s[i], t[i])
+            _finish64(rd, gd, bd, sh[i], col, i)
+            continue
+        if c == 0:
+            r, g, b = _k_plain(par, k, table, s[i], t[i])
+        elif c == 1:
+            r, g, b = _k_noise(par, k, table, s[i], t[i])
+        elif c == 2:
+            r, g, b = _k_wood(par, k, table, s[i], t[i])
+        elif c == 3:
+            r, g, b = _k_tiles(par, k, table, s[i], t[i])
+        elif c == 5:
+            r, g, b = _k_checker(par, k, table, s[i], t[i])
+        elif c == 6:
+            r, g, b = _k_speckle(par, k, table, s[i], t[i])
+        else:
+            r, g, b = _k_poster(par, shp, nshp[k], k, table, s[i], t[i])
         _finish(r, g, b, sh[i], col, i)
