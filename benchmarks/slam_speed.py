@@ -118,9 +118,7 @@ def bench_lookup(iters: int) -> None:
         print(f"lookup fwd+bwd to {what:<6} {n:>6} pts: " + " | ".join(row), flush=True)
 
 
-def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: int) -> None:
-    import dataclasses
-
+def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[int]) -> None:
     import numpy as np
 
     from evennicer.config import load_config
@@ -128,11 +126,9 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: int) -
     from evennicer.slam.mapper import Mapper
     from evennicer.slam.model import SceneModel
     from evennicer.slam.system import make_model, resolve_bound
-    from evennicer.slam.tracker import Tracker
 
-    torch.set_num_threads(threads)
-    cfg = load_config("synthetic/nice", [f"data.path={scene}", f"mapping.iters_first={map_iters}",
-                                         "mapping.w_occupancy=0.2"])
+    torch.set_num_threads(max(threads))
+    cfg = load_config("synthetic/nice", [f"data.path={scene}", f"mapping.iters_first={map_iters}"])
     ds = open_dataset(cfg.camera, cfg.data)
     dev = torch.device("cpu")
     model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1)), dev)
@@ -141,8 +137,20 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: int) -
     Mapper(cfg.mapping, cfg.decoders, cfg.rendering, ds.camera, dev).map_frame(
         model, f0.rgb, f0.depth, f0.c2w, [], first=True)
     print(f"tracking on a real map: {scene}, {ds.camera.width}x{ds.camera.height}, frame 0 mapped "
-          f"at GT ({map_iters} iterations, {time.perf_counter() - t0:.0f} s), {threads} threads")
+          f"at GT ({map_iters} iterations, {time.perf_counter() - t0:.0f} s)")
     c2w = torch.as_tensor(np.asarray(f1.c2w), dtype=torch.float32)
+    for nt in threads:
+        torch.set_num_threads(nt)
+        print(f"{nt} threads")
+        _time_tracker(model, cfg, ds, f1, c2w, iters)
+
+
+def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
+    import dataclasses
+
+    from evennicer.slam.tracker import Tracker
+
+    dev = torch.device("cpu")
     print(f"{'samples':>8} {'prune':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
     for ns, nsurf in ((32, 16), (16, 8)):
         for prune in (0.0, 1e-4):
@@ -177,8 +185,8 @@ def main() -> None:
     print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
           f"{tuple(round(x, 2) for x in os.getloadavg())}")
     if args.scene:
-        for nt in (int(x) for x in args.threads.split(",")):
-            bench_tracker_on_map(args.scene, args.map_iters, args.iters, nt)
+        bench_tracker_on_map(args.scene, args.map_iters, args.iters,
+                             [int(x) for x in args.threads.split(",")])
         if args.only_scene:
             print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
             return

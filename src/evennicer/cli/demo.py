@@ -81,7 +81,7 @@ def main(args) -> int:
 
     size = "tiny" if args.tiny else "default"
     spec = SIZES[size]
-    load_config(spec["config"], args.overrides)  # fail early, with one line, on a bad --set
+    run_cfg = load_config(spec["config"], args.overrides)  # fails early, in one line, on a bad --set
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder")
@@ -104,7 +104,7 @@ def main(args) -> int:
     from ..bench.jobs import LocalExecutor, threads_per_job
     from ..device import select_device
 
-    device = select_device(load_config(spec["config"], args.overrides).device)
+    device = select_device(run_cfg.device)
     n_par = 1 if device.type != "cpu" or (os.cpu_count() or 1) < 2 else 2
     tasks, cached = [], {}
     for k, (name, tau, events) in enumerate(METHODS):

@@ -86,15 +86,21 @@ def sample_depths(far_bb: torch.Tensor, depth: torch.Tensor | None, cfg: Renderi
     return z
 
 
+def alpha_transmittance(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """alpha = sigmoid(10 raw) and the exclusive transmittance prod_{j<i} (1 - alpha_j + 1e-10),
+    both (N, S), of raw occupancies (N, S)."""
+    alpha = torch.sigmoid(10.0 * raw)
+    trans = torch.cumprod(1.0 - alpha + 1e-10, -1)
+    return alpha, torch.cat([torch.ones_like(trans[:, :1]), trans[:, :-1]], -1)
+
+
 def composite(raw: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor) -> RenderOut:
     """Occupancy compositing (reference §5.3). raw (N, S), rgb (N, S, 3), z (N, S).
 
     alpha = sigmoid(10 raw); w_i = alpha_i prod_{j<i} (1 - alpha_j + 1e-10) (exclusive);
     depth = sum w z, colour = sum w rgb (no sigmoid), variance = sum w (z - depth)^2.
     """
-    alpha = torch.sigmoid(10.0 * raw)
-    trans = torch.cumprod(1.0 - alpha + 1e-10, -1)
-    trans = torch.cat([torch.ones_like(trans[:, :1]), trans[:, :-1]], -1)
+    alpha, trans = alpha_transmittance(raw)
     w = alpha * trans
     depth = (w * z).sum(-1)
     color = (w[..., None] * rgb).sum(-2)
@@ -142,9 +148,7 @@ def prune_mask(raw: torch.Tensor, eps: float) -> torch.Tensor:
     and exclusive transmittance T, a sample influences the composite through d alpha / d raw =
     10 alpha (1 - alpha) (scaled by at most T) and through its colour weight alpha T; keep it
     when T > eps and (alpha (1 - alpha) > eps or alpha T > eps)."""
-    a = torch.sigmoid(10.0 * raw)
-    t = torch.cumprod(1.0 - a + 1e-10, -1)
-    t = torch.cat([torch.ones_like(t[:, :1]), t[:, :-1]], -1)
+    a, t = alpha_transmittance(raw)
     return (t > eps) & ((a * (1.0 - a) > eps) | (a * t > eps))
 
 
