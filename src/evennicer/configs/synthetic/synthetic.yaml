@@ -7,8 +7,8 @@
 #   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
 #   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
 # Not in NICE-SLAM: a soft occupancy BCE along the mapping rays (mapping.w_occupancy, tau 1.5 cm).
-# Without it the mapped occupancy becomes a step narrower than the samples: the rendered depth is
-# then piecewise constant in the pose and 3 cm off, and the tracker drifts (docs/benchmarks.md).
+# Without it the depth rendered at a mapped frame's GT pose is 3-4.6 cm off and hardly changes
+# with the pose, and the tracker drifts (docs/benchmarks.md, SLAM accuracy).
 data:
   dataset: synthetic
   path: data/synthetic/room0
