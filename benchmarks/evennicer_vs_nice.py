@@ -13,11 +13,12 @@ what is done), and the markdown table is printed at the end.
 Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
   nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
   nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ... (§7.5 a)
-  default   EvenNICER, our default mode (dense event loss)
-  paper     EvenNICER, the paper's equations
+  default   EvenNICER, our default mode (sparse log-intensity loss, map-rendered reference)
+  paper     EvenNICER, the paper's equations (dense)
   faithful  EvenNICER, the authors' code (GT-depth leak, uint8 target, NEAREST, ...)
-  sparse    EvenNICER, default mode with the sparse log-intensity loss
-  abl_*     ablations of the default mode, one change each (see ABLATIONS)
+  dense     EvenNICER, default mode with the dense loss (paper + coarse-to-fine kernels)
+  sparse_gtref  default with the GT reference image instead of the rendered one
+  abl_*, dense_*, sparse_gtref_*  one change each on top of a method (see ABLATIONS)
 """
 
 from __future__ import annotations
@@ -39,25 +40,31 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+_EV = ("synthetic/evennicer_tau5", ["events.mode=default"])
 METHODS = {
     "nice_x": ("synthetic/nice_tau5", []),
     "nice_s": ("synthetic/nice_tau5", ["events.baseline=subsample"]),
-    "default": ("synthetic/evennicer_tau5", ["events.mode=default"]),
+    "default": _EV,  # sparse log-intensity loss, reference image rendered from the map
     "paper": ("synthetic/evennicer_tau5", ["events.mode=paper"]),
     "faithful": ("synthetic/evennicer_tau5", ["events.mode=faithful"]),
-    "sparse": ("synthetic/evennicer_tau5", ["events.mode=default", "events.loss=sparse"]),
+    # the dense loss of the default mode: paper + coarse-to-fine kernels [15, 9, 5] (the default
+    # before the sparse one), and the sparse loss against the GT reference image
+    "dense": ("synthetic/evennicer_tau5",
+              ["events.mode=default", "events.loss=dense", "events.reference=gt"]),
+    "sparse_gtref": ("synthetic/evennicer_tau5", ["events.mode=default", "events.reference=gt"]),
 }
-#: one change each against ``default`` (what the default mode adds over ``paper``)
+#: one change each on top of a base method: (base, overrides)
 ABLATIONS = {
-    "abl_k9": ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"],
-    "abl_lr1x": ["events.event_only_lr=0.001"],  # = default (same lr); a determinism check
-    "abl_lr3x": ["events.event_only_lr=0.003"],
-    "abl_ref_render": ["events.reference=render"],
-    "abl_prior": ["events.motion_prior=0.05"],
-    "abl_se3": ["tracking.parametrization=se3"],
+    "abl_prior": ("default", ["events.motion_prior=0.01"]),
+    "abl_lr3x": ("default", ["events.event_only_lr=0.003"]),
+    "abl_se3": ("default", ["tracking.parametrization=se3"]),
+    "dense_prior": ("dense", ["events.motion_prior=0.05"]),
+    "dense_ref_render": ("dense", ["events.reference=render"]),
+    "dense_k9": ("dense", ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"]),
+    "sparse_gtref_prior": ("sparse_gtref", ["events.motion_prior=0.05"]),
 }
-for _k, _v in ABLATIONS.items():
-    METHODS[_k] = ("synthetic/evennicer_tau5", ["events.mode=default"] + _v)
+for _k, (_base, _v) in ABLATIONS.items():
+    METHODS[_k] = (METHODS[_base][0], METHODS[_base][1] + _v)
 
 SCENES = ["room0", "room1", "office0", "office2"]
 

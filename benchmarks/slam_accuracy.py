@@ -3,7 +3,9 @@
 Runs ``evennicer run CONFIG`` on a synthetic scene (generated with ``evennicer synth`` when the
 folder is missing), then prints ATE RMSE (evo, SE(3) Umeyama, no scale) and the mesh completion
 ratio at 5 cm (``evennicer.eval.mesh``: both meshes culled to the GT frustums, 200k samples, no
-ICP). Targets (issue 6): ATE RMSE <= 2 cm, completion ratio >= 85 %. ``--resume`` continues an
+ICP; printed twice: frustum culling as NICE-SLAM, and frustum + occlusion as Co-SLAM, which
+drops the GT surface no camera saw because furniture hides it).
+Targets (issue 6): ATE RMSE <= 2 cm, completion ratio >= 85 %. ``--resume`` continues an
 interrupted run from its last checkpoint.
 
     python benchmarks/slam_accuracy.py --data /tmp/evn_data/room0 --out runs/slam_accuracy
@@ -76,11 +78,13 @@ def main() -> int:
     ds = SyntheticDataset(cfg_cam, DataConfig(dataset="synthetic", path=str(data)))
     rec = load_mesh(out / "mesh.ply")
     gt = load_mesh(data / "mesh.ply")
-    gt_c, _, _ = cull_mesh(gt, ds.poses, ds.camera)
-    rec_c, _, _ = cull_mesh(rec, ds.poses, ds.camera)
-    m = mesh_metrics(rec_c, gt_c, n_samples=args.samples, threshold=0.05)
-    print(f"mesh: accuracy {m['accuracy_cm']:.2f} cm, completion {m['completion_cm']:.2f} cm, "
-          f"completion ratio (5 cm) {m['completion_ratio_pct']:.1f} %  target >= 85 %")
+    for cull, tol in (("frustum", None), ("frustum+occlusion (2 cm)", 0.02)):
+        gt_c, _, _ = cull_mesh(gt, ds.poses, ds.camera, occlusion_tol=tol)
+        rec_c, _, _ = cull_mesh(rec, ds.poses, ds.camera, occlusion_tol=tol)
+        m = mesh_metrics(rec_c, gt_c, n_samples=args.samples, threshold=0.05)
+        print(f"mesh, {cull} culling: accuracy {m['accuracy_cm']:.2f} cm, completion "
+              f"{m['completion_cm']:.2f} cm, completion ratio (5 cm) {m['completion_ratio_pct']:.1f} %"
+              f"  target >= 85 %", flush=True)
     print(f"load after: {os.getloadavg()}")
     return 0
 

@@ -35,6 +35,7 @@ elif step == "events":
     d = Path(args[0]) / "events"
     d.mkdir(parents=True, exist_ok=True)
     (d / "event_images.h5").write_bytes(b"")
+    (d / "args.txt").write_text(" ".join(args[1:]))
 elif step == "run":
     sets = dict(a.split("=", 1) for a in args if "=" in a and not a.startswith("-"))
     if sets.get("fail") == "yes":
@@ -93,7 +94,7 @@ def fake_commands(tmp_path) -> dict:
 def test_bundled_suites_load_and_expand(tmp_path):
     s = load_suite("paper-synthetic")
     jobs = expand_jobs(s, tmp_path)
-    assert len(jobs) == 8 * 3 * 2 * 3
+    assert len(jobs) == 8 * 3 * 2 * 3 and s.events_args == ["--upsample", "8"]
     assert len({j.run_dir for j in jobs}) == len(jobs)
     assert {j.tau for j in jobs} == {1, 3, 5} and {j.method for j in jobs} == {"nice", "evennicer"}
     j = jobs[0]
@@ -161,7 +162,7 @@ def _check_outputs(out: Path, n_jobs: int):
 
 
 def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, fake_commands):
-    d = suite_dict(scenes=suite_dict()["scenes"][:1])
+    d = suite_dict(scenes=suite_dict()["scenes"][:1], events_args=["--upsample", "8"])
     d["methods"].append({"name": "broken", "config": "synthetic/tiny", "set": ["fail=yes"]})
     suite = suite_from_dict(d, "fake.yaml")
     out = tmp_path / "bench"
@@ -171,6 +172,7 @@ def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, 
     assert all("made to fail" in f["error"] for f in res["failed"])
     _check_outputs(out, 4)
     assert (out / "scenes" / "a" / "events" / "event_images.h5").is_file()
+    assert "--upsample 8" in (out / "scenes" / "a" / "events" / "args.txt").read_text()
     st = json.loads((out / "status.json").read_text())
     assert st["a/broken/tau1/seed0"]["ok"] is False and st["a/nice/tau1/seed0"]["ok"] is True
     assert "Failed jobs" in (out / "summary.md").read_text()

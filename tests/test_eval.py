@@ -234,6 +234,33 @@ def test_frustum_cull_keeps_what_the_camera_sees():
     assert np.any(np.isclose(c[:, 0], 2.0, atol=0.15))  # the wall it faces
 
 
+def test_occlusion_cull_drops_the_wall_behind_a_box():
+    pytest.importorskip("open3d")
+    from evennicer.eval.mesh import cull_mesh
+
+    cam = PinholeCamera(48, 64, 32, 32, 31.5, 23.5)
+    c2w = look_at([0, 0, 1.3], [1, 0, 1.3])  # looks along +x at the wall x = 2
+    box = trimesh.creation.box(extents=(0.2, 1.0, 1.0))
+    box.apply_translation([1.0, 0.0, 1.3])  # its shadow on the wall: |y|, |z - 1.3| < 0.5 * 2 / 0.9
+    scene = trimesh.util.concatenate([room_mesh(), box])
+    frus, _, _ = cull_mesh(scene, c2w[None], cam, max_edge=0.1)
+    occ, _, _ = cull_mesh(scene, c2w[None], cam, max_edge=0.1, occlusion_tol=0.02)
+
+    def hidden_wall(m):  # faces of the far wall well inside the box's shadow
+        c = m.triangles_center
+        return (np.isclose(c[:, 0], 2.0, atol=0.01) & (np.abs(c[:, 1]) < 0.9)
+                & (np.abs(c[:, 2] - 1.3) < 0.9))
+
+    def visible_wall(m):  # far wall outside the shadow, still in the frustum
+        c = m.triangles_center
+        return np.isclose(c[:, 0], 2.0, atol=0.01) & (np.abs(c[:, 1]) > 1.25)
+
+    assert hidden_wall(frus).sum() > 10 and hidden_wall(occ).sum() == 0
+    assert visible_wall(occ).sum() > 0 and visible_wall(occ).sum() == visible_wall(frus).sum()
+    c = occ.triangles_center  # the box's front face stays, its back face (x = 1.1) goes
+    assert np.any(np.isclose(c[:, 0], 0.9, atol=0.01)) and not np.any(np.isclose(c[:, 0], 1.1, atol=0.01))
+
+
 # ---------------------------------------------------------------- depth L1
 
 def test_depth_l1_identical_zero_and_known_wall_shift():
@@ -334,8 +361,10 @@ def test_eval_cli_ok_and_one_line_errors(tmp_path, box_dataset, capsys):
     run = make_run_dir(tmp_path / "run", box_dataset)
     rc = cli_main(["eval", str(run), "--gt", str(box_dataset), "--no-render", "--quiet",
                    "--set", "eval.mesh_samples=5000", "--set", "eval.depth_views=2",
-                   "--set", "eval.depth_view_size=16"])
+                   "--set", "eval.depth_view_size=16", "--set", "eval.cull=occlusion"])
     assert rc == 0 and (run / "metrics.json").is_file()
+    m = json.loads((run / "metrics.json").read_text())["mesh"]
+    assert m["cull"] == "occlusion" and m["completion_ratio_pct"] > 50
     capsys.readouterr()
     (tmp_path / "empty").mkdir()
     assert cli_main(["eval", str(tmp_path / "empty")]) == 2

@@ -165,9 +165,10 @@ def _value(term, T) -> float:
         return float(term.loss(torch.as_tensor(T, dtype=torch.float32), 10**6))
 
 
-@pytest.mark.parametrize("kw", [dict(mode="default"), dict(mode="paper"),
-                                dict(mode="default", loss="sparse", sparse_pixels=1500)],
-                         ids=["default-dense", "paper-dense", "sparse"])
+@pytest.mark.parametrize("kw", [dict(mode="default", loss="dense", reference="gt"), dict(mode="paper"),
+                                dict(mode="default", reference="gt", sparse_pixels=1500),
+                                dict(mode="default", sparse_pixels=1500)],
+                         ids=["default-dense", "paper-dense", "sparse-gtref", "default-sparse-rendered-ref"])
 def test_event_loss_lowest_at_true_pose(world, kw):
     _, ds = world
     term = _term(world, **kw)
@@ -214,13 +215,14 @@ def _step_error(world, kind: str, **kw) -> tuple[float, float]:
 
 @pytest.mark.parametrize("kind", ["t", "r"])
 def test_one_step_moves_toward_true_pose(world, kind):
-    before, after = _step_error(world, kind, mode="default")
+    before, after = _step_error(world, kind, mode="default", loss="dense", reference="gt")
     assert after < before, (before, after)
 
 
-def test_sparse_one_step_moves_toward_true_pose(world):
+@pytest.mark.parametrize("reference", ["gt", "render"])
+def test_sparse_one_step_moves_toward_true_pose(world, reference):
     for kind in ("t", "r"):
-        before, after = _step_error(world, kind, mode="default", loss="sparse", sparse_pixels=1500)
+        before, after = _step_error(world, kind, mode="default", reference=reference, sparse_pixels=1500)
         assert after < before, (kind, before, after)
 
 
@@ -231,7 +233,8 @@ def test_schedule_no_rgbd_read_on_event_only_frames(world):
     sparse = SparseRGBD(ds, TAU, strict=True)
     with pytest.raises(AssertionError):
         sparse.rgbd(3)
-    term = _term(world, mode="default")
+    assert _term(world, mode="default").active  # the sparse loss
+    term = _term(world, mode="default", loss="dense")
     assert term.active
     assert term.depth_low is not None  # placed from the depth rendered at the guess
     # the faithful mode's GT-depth leak reads the hidden frame through the inner dataset only

@@ -60,6 +60,7 @@ def test_mode_presets_and_explicit_keys_win():
     assert p.render_depth != "gt" and p.select_by == "total"
     d = el.resolve_settings(EventsConfig(mode="default"))
     assert d.render_depth != "gt" and d.downsample == "area"
+    assert (d.loss, d.reference) == ("sparse", "render") and p.loss == f.loss == "dense"
     # an explicit key beats the mode
     g = el.resolve_settings(EventsConfig(mode="faithful", unblurred_weight=0.5, render_depth="uniform",
                                          kernel_sizes=[15, 5]))

@@ -66,7 +66,8 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
             sc = by_name[name]
             ddir = next(j.dataset_dir for j in todo if j.scene == name)
             scene_tasks.append({"name": name, "dataset_dir": ddir, "synth": sc.synth,
-                                "events": needs_events[name], "commands": cmds,
+                                "events": needs_events[name], "events_args": list(suite.events_args),
+                                "commands": cmds,
                                 "log": str(logs / f"scene__{name}.log"), "timeout": timeout,
                                 "threads": threads})
         bad_scenes: dict[str, str] = {}

@@ -23,6 +23,7 @@ A suite file (bundled ones under ``configs/bench/``)::
     set: []                       # overrides for every run
     eval_set: []                  # overrides for every `evennicer eval`
     eval_args: ["--no-render"]    # extra `evennicer eval` arguments
+    events_args: []               # extra `evennicer events` arguments (e.g. ["--upsample", "8"])
 
 Every run gets ``data.path``, ``data.dataset``, ``events.rgbd_every=tau`` and ``seed`` set.
 """
@@ -70,6 +71,7 @@ class Suite:
     set: list[str] = dataclasses.field(default_factory=list)
     eval_set: list[str] = dataclasses.field(default_factory=list)
     eval_args: list[str] = dataclasses.field(default_factory=list)
+    events_args: list[str] = dataclasses.field(default_factory=list)
     root: str | None = None
     source: str = "<dict>"
     description: str = ""
@@ -140,7 +142,7 @@ def _check_keys(src: str, key: str, d: Any, allowed: tuple) -> dict:
 def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
     src = source
     d = _check_keys(src, "suite", data, ("name", "description", "root", "scenes", "methods", "tau", "seeds",
-                                          "set", "eval_set", "eval_args"))
+                                          "set", "eval_set", "eval_args", "events_args"))
     scenes = []
     raw_scenes = d.get("scenes")
     if not isinstance(raw_scenes, list) or not raw_scenes:
@@ -188,7 +190,8 @@ def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
         raise ConfigError(f"{src}: seeds: expected a non-empty list of integers")
     return Suite(_str(src, "name", d.get("name")), scenes, methods, taus, seeds,
                  _list(src, "set", d.get("set"), str), _list(src, "eval_set", d.get("eval_set"), str),
-                 _list(src, "eval_args", d.get("eval_args"), str), d.get("root"), source,
+                 _list(src, "eval_args", d.get("eval_args"), str),
+                 _list(src, "events_args", d.get("events_args"), str), d.get("root"), source,
                  str(d.get("description", "")))
 
 

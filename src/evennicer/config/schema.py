@@ -208,8 +208,9 @@ class EventsConfig:
                                 doc="reference image: GT RGB of frame t_GT (the paper), or the "
                                     "map rendered at t_GT's estimated pose (map bias cancels)")
     contrast: float = opt(0.1, lo=1e-6, doc="C of the analytic generator")
-    loss: str = opt("dense", choices=("dense", "sparse"),
-                    doc="dense = full render at `scale`; sparse = log-intensity loss at sampled rays")
+    loss: str | None = opt(None, choices=("dense", "sparse"),
+                           doc="dense = full render at `scale`; sparse = log-intensity loss at "
+                               "sampled rays; null = mode's (default: sparse, faithful/paper: dense)")
     sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
     sparse_event_fraction: float = opt(0.5, lo=0.0, hi=1.0,
                                        doc="share of sparse rays drawn from pixels with events")
@@ -237,6 +238,10 @@ class EvalConfig:
     depth_far: float = opt(20.0, lo=0.0, doc="m; depth beyond counts as no hit (0)")
     cull_max_edge: float = opt(0.1, lo=0.0, doc="m; meshes subdivided to this edge before culling")
     cull_max_views: int = opt(300, lo=1, doc="GT frustums used for culling (evenly subsampled)")
+    cull: str = opt("frustum", choices=("frustum", "occlusion"),
+                    doc="3-D metrics on faces in some GT frustum (NICE-SLAM), or also unoccluded "
+                        "from that camera (Co-SLAM's frustum+occlusion); depth L1 always frustum")
+    cull_depth_tol: float = opt(0.02, lo=0.0, doc="m; occlusion culling's depth-test tolerance")
     icp: bool = opt(False, doc="ICP-align the mesh before 3D metrics (the original does)")
     icp_threshold: float = opt(0.1, lo=0.0, doc="m")
     psnr_frames: int = opt(10, lo=0, doc="frames rendered for PSNR/SSIM")

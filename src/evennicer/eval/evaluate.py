@@ -175,7 +175,7 @@ def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
 def _mesh_section(run: RunData, ds, ecfg: EvalConfig, gt_mesh: str | Path | None, notes: list[str],
                   out_rec: dict) -> tuple[dict, dict]:
     from .depth import MeshCaster, depth_l1, estimate_up, sample_views, view_camera
-    from .mesh import cull_mesh, load_mesh, mesh_metrics
+    from .mesh import cull_mesh, keep_faces, load_mesh, mesh_metrics, seen_faces
 
     rec_path = run.root / "mesh.ply"
     if not rec_path.is_file():
@@ -197,16 +197,25 @@ def _mesh_section(run: RunData, ds, ecfg: EvalConfig, gt_mesh: str | Path | None
         return {"skipped": "empty reconstruction mesh"}, {"skipped": "empty reconstruction mesh"}
     gt_c, gt_fine, face_seen = cull_mesh(gt_full, poses, camera, max_edge=ecfg.cull_max_edge,
                                          max_views=ecfg.cull_max_views)
-    rec_c, _, _ = cull_mesh(rec_full, poses, camera, max_edge=ecfg.cull_max_edge,
-                            max_views=ecfg.cull_max_views)
+    rec_c, rec_fine, _ = cull_mesh(rec_full, poses, camera, max_edge=ecfg.cull_max_edge,
+                                   max_views=ecfg.cull_max_views)
     if gt_c is None:
         why = "no GT face inside any GT camera frustum"
         return {"skipped": why}, {"skipped": why}
     if rec_c is None:
         notes.append("reconstruction has no face inside the GT frustums")
         return {"skipped": "empty culled reconstruction"}, {"skipped": "empty culled reconstruction"}
-    m = mesh_metrics(rec_c, gt_c, n_samples=ecfg.mesh_samples, threshold=ecfg.completion_threshold,
+    gt_m, rec_m = gt_c, rec_c
+    if ecfg.cull == "occlusion":
+        gt_m, rec_m = (keep_faces(f, seen_faces(f, poses, camera, max_views=ecfg.cull_max_views,
+                                                occlusion_tol=ecfg.cull_depth_tol))
+                       for f in (gt_fine, rec_fine))
+        if gt_m is None or rec_m is None:
+            why = "nothing left after occlusion culling"
+            return {"skipped": why}, {"skipped": why}
+    m = mesh_metrics(rec_m, gt_m, n_samples=ecfg.mesh_samples, threshold=ecfg.completion_threshold,
                      seed=ecfg.seed, icp=ecfg.icp, icp_threshold=ecfg.icp_threshold)
+    m["cull"] = ecfg.cull
     m["gt_mesh"] = str(gpath)
     out_rec["gt_culled"] = gt_c
     if ecfg.depth_views <= 0:
@@ -366,7 +375,8 @@ def report_markdown(res: dict) -> str:
                   "|---|---|---|---|---|",
                   f"| {_fmt(d.get('depth_l1_cm'))} | {_fmt(m['accuracy_cm'])} | {_fmt(m['completion_cm'])} | "
                   f"{_fmt(m['completion_ratio_pct'])} | {'on' if m['icp'] else 'off'} |", "",
-                  f"- {m['n_samples']} points per mesh, both culled to the GT frustums; ratio at "
+                  f"- {m['n_samples']} points per mesh, both culled to the GT frustums"
+                  f"{' and by occlusion' if m.get('cull') == 'occlusion' else ''}; ratio at "
                   f"{_fmt(m['threshold_cm'], 1)} cm."]
         if "skipped" in d:
             lines.append(f"- depth L1 skipped: {d['skipped']}")

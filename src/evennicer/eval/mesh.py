@@ -2,7 +2,9 @@
 
 Both meshes are culled to what the ground-truth cameras saw (faces with no vertex inside any GT
 frustum are removed, after subdividing long edges so that big flat triangles of a synthetic room
-are culled finely), then ``mesh_samples`` points are sampled on each surface and compared with a
+are culled finely; with ``eval.cull: occlusion`` a vertex must also pass a depth test against
+the same mesh ray-cast from that camera, Co-SLAM's frustum+occlusion variant),
+then ``mesh_samples`` points are sampled on each surface and compared with a
 cKDTree: accuracy = mean rec->GT distance, completion = mean GT->rec distance, completion ratio =
 % of GT points within ``completion_threshold`` of the reconstruction. Optional point-to-point ICP
 (Open3D, threshold 0.1 m, identity start, on vertices) as the original does; off by default because
@@ -72,6 +74,31 @@ def frustum_visible(points: np.ndarray, poses: np.ndarray, camera: PinholeCamera
     return seen
 
 
+def occlusion_visible(points: np.ndarray, caster, poses: np.ndarray, camera: PinholeCamera,
+                      tol: float, max_depth: float | None = None) -> np.ndarray:
+    """(N,) bool: points (N, 3) that some c2w in poses (K, 4, 4) sees unoccluded: inside the image,
+    0 < z, and z <= depth + tol, where depth is the mesh in ``caster`` (a
+    :class:`~evennicer.eval.depth.MeshCaster`) ray-cast from that camera, read at the nearest
+    pixel (0 = no hit counts as occluded)."""
+    pts = np.asarray(points, dtype=np.float64)
+    seen = np.zeros(len(pts), dtype=bool)
+    for c2w in np.asarray(poses, dtype=np.float64):
+        if not np.all(np.isfinite(c2w)):
+            continue
+        depth, _ = caster.render(c2w, camera, far=max_depth or 1e9)
+        pc = (pts - c2w[:3, 3]) @ c2w[:3, :3]
+        z = pc[:, 2]
+        ok = z > 1e-6
+        zs = np.where(ok, z, 1.0)
+        u = np.rint(camera.fx * pc[:, 0] / zs + camera.cx)
+        v = np.rint(camera.fy * pc[:, 1] / zs + camera.cy)
+        ok &= (u >= 0) & (u <= camera.width - 1) & (v >= 0) & (v <= camera.height - 1)
+        d = np.zeros(len(pts), dtype=np.float64)
+        d[ok] = depth[v[ok].astype(np.int64), u[ok].astype(np.int64)]
+        seen |= ok & (d > 0) & (z <= d + tol)
+    return seen
+
+
 def subdivide(mesh, max_edge: float):
     """A copy of ``mesh`` whose edges are all <= ``max_edge`` (m); colours are dropped."""
     import trimesh
@@ -83,16 +110,36 @@ def subdivide(mesh, max_edge: float):
     return trimesh.Trimesh(v, f, process=False)
 
 
+def seen_faces(fine, poses: np.ndarray, camera: PinholeCamera, *, max_depth: float | None = None,
+               max_views: int = 300, occlusion_tol: float | None = None) -> np.ndarray:
+    """(F,) bool over the faces of trimesh ``fine``: a face is seen when any of its vertices lies
+    in some GT frustum; with ``occlusion_tol`` (m) that vertex must also be unoccluded
+    (:func:`occlusion_visible` against the mesh itself)."""
+    views = subsample_poses(poses, max_views)
+    vis = frustum_visible(np.asarray(fine.vertices), views, camera, max_depth)
+    if occlusion_tol is not None:
+        from .depth import MeshCaster
+
+        vis &= occlusion_visible(np.asarray(fine.vertices), MeshCaster(fine.vertices, fine.faces),
+                                 views, camera, occlusion_tol, max_depth)
+    return vis[np.asarray(fine.faces)].any(axis=1)
+
+
+def keep_faces(fine, face_seen: np.ndarray):
+    """The submesh of the seen faces, or None when there is none."""
+    return fine.submesh([np.nonzero(face_seen)[0]], append=True) if face_seen.any() else None
+
+
 def cull_mesh(mesh, poses: np.ndarray, camera: PinholeCamera, *, max_edge: float = 0.1,
-              max_depth: float | None = None, max_views: int = 300):
-    """Cull ``mesh`` to the GT camera frustums. Returns (culled mesh, the subdivided mesh,
-    face_seen (F,) bool over the subdivided mesh's faces). A face is kept when any of its
-    vertices lies in some frustum."""
+              max_depth: float | None = None, max_views: int = 300,
+              occlusion_tol: float | None = None):
+    """Cull ``mesh`` to what the GT cameras saw (:func:`seen_faces` after subdividing to
+    ``max_edge``). Returns (culled mesh or None, the subdivided mesh, face_seen (F,) bool over the
+    subdivided mesh's faces)."""
     fine = subdivide(mesh, max_edge)
-    vis = frustum_visible(np.asarray(fine.vertices), subsample_poses(poses, max_views), camera, max_depth)
-    face_seen = vis[np.asarray(fine.faces)].any(axis=1)
-    culled = fine.submesh([np.nonzero(face_seen)[0]], append=True) if face_seen.any() else None
-    return culled, fine, face_seen
+    face_seen = seen_faces(fine, poses, camera, max_depth=max_depth, max_views=max_views,
+                           occlusion_tol=occlusion_tol)
+    return keep_faces(fine, face_seen), fine, face_seen
 
 
 def sample_points(mesh, n: int, seed: int = 0) -> np.ndarray:

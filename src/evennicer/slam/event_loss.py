@@ -26,8 +26,11 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
 * ``paper``: the paper's equations: blurred term only, area-sum events / area-mean image, float
   target; event-only frames render without GT depth (depth rendered at the initial guess places
   the surface samples); best pose by the total loss, pre-step.
-* ``default``: ``paper`` plus coarse-to-fine kernels (the paper's future work); whether it helps
-  is measured by ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md: not consistently).
+* ``default``: the sparse log-intensity loss (below) with the reference image rendered from the
+  map at the reference frame's estimated pose, so that the map's own appearance error cancels
+  between reference and current render instead of reading as events. With ``loss: dense`` it is
+  ``paper`` plus coarse-to-fine kernels (the paper's future work). Both measured by
+  ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md).
 
 Deliberate differences from the original in every mode (§14 "X" items): int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
@@ -70,22 +73,23 @@ from ..geometry import PinholeCamera, camera_rays
 #: Values a mode gives the null keys of ``EventsConfig``. ``None`` here = "the tracker's own"
 #: (event_only_iters -> tracking.iters, event_only_lr -> tracking.lr).
 MODE_PRESETS: dict[str, dict] = {
-    "faithful": dict(kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=1.0,
+    "faithful": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=1.0,
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
                      event_only_iters=None, event_only_lr=None, motion_prior=0.0),
-    "paper": dict(kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
+    "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, motion_prior=0.0),
-    # default = paper + coarse-to-fine kernels [15, 9, 5]; benchmarks/evennicer_vs_nice.py
-    # (docs/benchmarks.md) shows no consistent win over paper, and on the occupancy-loss maps
-    # neither beats constant-speed NICE-SLAM: this preset is open work (issue 7). Larger
-    # event-only steps, the motion prior and se(3) are options, not measured in the benchmark.
-    "default": dict(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine",
-                    unblurred_weight=0.0, downsample="area", quantize_target=False,
-                    select_by="total", best_pose="pre_step", render_depth="initial",
-                    reference="gt", event_only_iters=None, event_only_lr=None,
+    # default = the sparse log-intensity loss against the map's own image at the reference pose:
+    # on 4 synthetic scenes at tau 5 (benchmarks/evennicer_vs_nice.py, docs/benchmarks.md) it had
+    # a lower aligned ATE than the dense loss of the paper + coarse-to-fine kernels [15, 9, 5] (the
+    # previous default, still `loss: dense`) on every scene, at a fifth of the cost; it does not
+    # yet beat constant-speed NICE-SLAM on every scene (issue 7).
+    "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
+                    kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
+                    quantize_target=False, select_by="total", best_pose="pre_step",
+                    render_depth="initial", event_only_iters=None, event_only_lr=None,
                     motion_prior=0.0),
 }
 
