@@ -78,13 +78,16 @@ def main() -> int:
     ds = SyntheticDataset(cfg_cam, DataConfig(dataset="synthetic", path=str(data)))
     rec = load_mesh(out / "mesh.ply")
     gt = load_mesh(data / "mesh.ply")
+    areas = []
     for cull, tol in (("frustum", None), ("frustum+occlusion (2 cm)", 0.02)):
         gt_c, _, _ = cull_mesh(gt, ds.poses, ds.camera, occlusion_tol=tol)
         rec_c, _, _ = cull_mesh(rec, ds.poses, ds.camera, occlusion_tol=tol)
+        areas.append(gt_c.area)
         m = mesh_metrics(rec_c, gt_c, n_samples=args.samples, threshold=0.05)
-        print(f"mesh, {cull} culling: accuracy {m['accuracy_cm']:.2f} cm, completion "
-              f"{m['completion_cm']:.2f} cm, completion ratio (5 cm) {m['completion_ratio_pct']:.1f} %"
-              f"  target >= 85 %", flush=True)
+        print(f"mesh, {cull} culling: GT area {gt_c.area:.1f} m^2, accuracy {m['accuracy_cm']:.2f} cm, "
+              f"completion {m['completion_cm']:.2f} cm, completion ratio (5 cm) "
+              f"{m['completion_ratio_pct']:.1f} %  target >= 85 %", flush=True)
+    print(f"GT surface in some frustum but hidden from every camera: {100 * (1 - areas[1] / areas[0]):.0f} %")
     print(f"load after: {os.getloadavg()}")
     return 0
 
