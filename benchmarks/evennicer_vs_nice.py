@@ -40,11 +40,11 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-_EV = ("synthetic/evennicer_tau5", ["events.mode=default"])
 METHODS = {
     "nice_x": ("synthetic/nice_tau5", []),
     "nice_s": ("synthetic/nice_tau5", ["events.baseline=subsample"]),
-    "default": _EV,  # sparse log-intensity loss, reference image rendered from the map
+    # sparse log-intensity loss, reference image rendered from the map
+    "default": ("synthetic/evennicer_tau5", ["events.mode=default"]),
     "paper": ("synthetic/evennicer_tau5", ["events.mode=paper"]),
     "faithful": ("synthetic/evennicer_tau5", ["events.mode=faithful"]),
     # the dense loss of the default mode: paper + coarse-to-fine kernels [15, 9, 5] (the default

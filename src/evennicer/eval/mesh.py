@@ -74,31 +74,6 @@ def frustum_visible(points: np.ndarray, poses: np.ndarray, camera: PinholeCamera
     return seen
 
 
-def occlusion_visible(points: np.ndarray, caster, poses: np.ndarray, camera: PinholeCamera,
-                      tol: float, max_depth: float | None = None) -> np.ndarray:
-    """(N,) bool: points (N, 3) that some c2w in poses (K, 4, 4) sees unoccluded: inside the image,
-    0 < z, and z <= depth + tol, where depth is the mesh in ``caster`` (a
-    :class:`~evennicer.eval.depth.MeshCaster`) ray-cast from that camera, read at the nearest
-    pixel (0 = no hit counts as occluded)."""
-    pts = np.asarray(points, dtype=np.float64)
-    seen = np.zeros(len(pts), dtype=bool)
-    for c2w in np.asarray(poses, dtype=np.float64):
-        if not np.all(np.isfinite(c2w)):
-            continue
-        depth, _ = caster.render(c2w, camera, far=max_depth or 1e9)
-        pc = (pts - c2w[:3, 3]) @ c2w[:3, :3]
-        z = pc[:, 2]
-        ok = z > 1e-6
-        zs = np.where(ok, z, 1.0)
-        u = np.rint(camera.fx * pc[:, 0] / zs + camera.cx)
-        v = np.rint(camera.fy * pc[:, 1] / zs + camera.cy)
-        ok &= (u >= 0) & (u <= camera.width - 1) & (v >= 0) & (v <= camera.height - 1)
-        d = np.zeros(len(pts), dtype=np.float64)
-        d[ok] = depth[v[ok].astype(np.int64), u[ok].astype(np.int64)]
-        seen |= ok & (d > 0) & (z <= d + tol)
-    return seen
-
-
 def subdivide(mesh, max_edge: float):
     """A copy of ``mesh`` whose edges are all <= ``max_edge`` (m); colours are dropped."""
     import trimesh
@@ -114,14 +89,21 @@ def seen_faces(fine, poses: np.ndarray, camera: PinholeCamera, *, max_depth: flo
                max_views: int = 300, occlusion_tol: float | None = None) -> np.ndarray:
     """(F,) bool over the faces of trimesh ``fine``: a face is seen when any of its vertices lies
     in some GT frustum; with ``occlusion_tol`` (m) that vertex must also be unoccluded
-    (:func:`occlusion_visible` against the mesh itself)."""
+    (no more than ``occlusion_tol`` behind the depth the mesh itself ray-casts from that camera,
+    the mesher's depth-tested ``frustum_seen_fn``, one view at a time)."""
     views = subsample_poses(poses, max_views)
-    vis = frustum_visible(np.asarray(fine.vertices), views, camera, max_depth)
+    pts = np.asarray(fine.vertices)
+    vis = frustum_visible(pts, views, camera, max_depth)
     if occlusion_tol is not None:
+        from ..slam.mesher import frustum_seen_fn
         from .depth import MeshCaster
 
-        vis &= occlusion_visible(np.asarray(fine.vertices), MeshCaster(fine.vertices, fine.faces),
-                                 views, camera, occlusion_tol, max_depth)
+        caster = MeshCaster(fine.vertices, fine.faces)
+        unoccluded = np.zeros(len(pts), dtype=bool)
+        for c2w in views[np.all(np.isfinite(views.reshape(len(views), -1)), axis=1)]:
+            depth, _ = caster.render(c2w, camera, far=max_depth or 1e9)
+            unoccluded |= frustum_seen_fn([c2w], camera, [depth], depth_margin=occlusion_tol)(pts)
+        vis &= unoccluded
     return vis[np.asarray(fine.faces)].any(axis=1)
 
 
