@@ -67,6 +67,24 @@ def test_const_speed_exact_on_constant_velocity():
     assert np.allclose(inv_se3(P0) @ P0, np.eye(4))
 
 
+def test_const_speed_chain_stays_rigid():
+    """Extrapolating from extrapolated poses (NICE-SLAM between RGB-D frames) must stay a rigid
+    motion: without re-orthonormalisation the rounding error doubles every frame and the
+    rotation degenerates (det 0.03 after 40 frames in a tau = 5 run)."""
+    rng = np.random.default_rng(3)
+    step = random_pose(rng)
+    step[:3, :3] = Rotation.from_rotvec(rng.normal(size=3) * 0.02).as_matrix()
+    step[:3, 3] = rng.normal(size=3) * 0.02
+    poses = [random_pose(rng)]
+    poses.append(step @ poses[0])
+    for _ in range(200):
+        poses.append(const_speed_guess(poses[-1], poses[-2]))
+    expect = np.linalg.matrix_power(step, 201) @ poses[0]
+    r = poses[-1][:3, :3]
+    assert np.allclose(r @ r.T, np.eye(3), atol=1e-9) and np.isclose(np.linalg.det(r), 1.0)
+    np.testing.assert_allclose(poses[-1], expect, atol=1e-6)
+
+
 def test_opengl_conversion_involutive():
     T = random_pose(np.random.default_rng(2))
     assert np.allclose(opencv_to_opengl(opencv_to_opengl(T)), T)

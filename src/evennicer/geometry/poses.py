@@ -105,12 +105,27 @@ def inv_se3(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def nearest_rotation(r: np.ndarray) -> np.ndarray:
+    """(3, 3) -> the closest rotation matrix in the Frobenius norm (SVD, det +1)."""
+    u, _, vt = np.linalg.svd(np.asarray(r, dtype=np.float64))
+    d = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(u @ vt)) or 1.0)])
+    return u @ d @ vt
+
+
 def const_speed_guess(prev: np.ndarray, prev2: np.ndarray | None) -> np.ndarray:
-    """Constant-velocity initial guess: (prev @ inv(prev2)) @ prev; ``prev`` when prev2 is None."""
-    if prev2 is None:
-        return np.array(prev, dtype=np.float64)
-    delta = prev @ inv_se3(prev2)
-    return delta @ prev
+    """Constant-velocity initial guess: (prev @ inv(prev2)) @ prev; ``prev`` when prev2 is None.
+
+    The rotation is projected back onto SO(3): frames that are only extrapolated (NICE-SLAM
+    between RGB-D frames) feed the next guess, and a rigid inverse of a slightly non-orthonormal
+    matrix doubles its error every frame (a 1e-16 rounding error reached det 0.03, and a 3.5 m
+    jump, within 40 frames before this projection)."""
+    out = np.array(prev, dtype=np.float64)
+    if prev2 is not None:
+        delta = out @ inv_se3(prev2)
+        out = delta @ out
+    out[:3, :3] = nearest_rotation(out[:3, :3])
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
 
 
 def pose_from_tum(t: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
