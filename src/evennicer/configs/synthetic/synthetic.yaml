@@ -2,8 +2,9 @@
 # camera.yaml gives the intrinsics and its meta.json the bound. Reduced from the paper's Replica
 # values (configs/replica/replica.yaml) so that a 300-frame run fits a 2-core CPU:
 #   rendering 16 + 8 samples (paper 32 + 16); tracking edge 20 px (paper 100 px at 1200x680);
-#   mapping 30 iterations / 500 pixels (paper 60 / 1000), first frame 600 (paper 1500; 300 left
-#   the first map far from converged),
+#   mapping 30 iterations (paper 60) of 1000 pixels (the paper's; 500 gave 2.05 cm ATE and 81 %
+#   completion on room0, 1000 gives 1.31 cm and 88 %: docs/benchmarks.md, SLAM accuracy),
+#   first frame 600 (paper 1500; 300 left the first map far from converged),
 #   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
 #   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
 # Not in NICE-SLAM: a soft occupancy BCE along the mapping rays (mapping.w_occupancy, tau 1.5 cm).
@@ -29,7 +30,7 @@ mapping:
   every_frame: 5
   iters: 30
   iters_first: 600
-  pixels: 500
+  pixels: 1000
   window: 5
   keyframe_every: 50
   refine_iters: 100
