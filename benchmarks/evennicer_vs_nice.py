@@ -9,6 +9,13 @@ what is done), and the markdown table is printed at the end.
 
     python benchmarks/evennicer_vs_nice.py                        # 4 scenes x all methods
     python benchmarks/evennicer_vs_nice.py --scenes room0 --methods nice_x default --frames 21
+    python benchmarks/evennicer_vs_nice.py --frames 40 --speed 2 --seeds 0 1 2 --methods nice_x default
+
+With several ``--seeds`` (the run seed: pixel sampling, network init) a cell is the mean ± std
+of the completed runs plus F(n) for each lost one, and a verdict line per scene says whether
+``default`` beats ``nice_x``: it must complete every seed, and then it wins where ``nice_x``
+lost a seed (a lost run ranks below any completed one, as the paper's tables read F(n)) or has
+a lower mean ATE than its completed seeds; the mean-only comparison is printed beside it.
 
 Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
   nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
@@ -119,7 +126,7 @@ class TimedTracker:
         return res
 
 
-def run_one(method: str, data: Path, out: Path, extra: list[str]) -> dict:
+def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0) -> dict:
     from evennicer.config.loader import load_config
     from evennicer.data import open_dataset
     from evennicer.eval.ate import ate
@@ -128,7 +135,7 @@ def run_one(method: str, data: Path, out: Path, extra: list[str]) -> dict:
 
     preset, sets = METHODS[method]
     cfg = load_config(preset, BENCH_SETS + sets + [f"data.path={data}", "output.mesh=false",
-                                                   "device=cpu"] + extra)
+                                                   "device=cpu", f"seed={seed}"] + extra)
     ds = open_dataset(cfg.camera, cfg.data)
     if cfg.events.enabled:
         from evennicer.events.io import attach_events
@@ -143,7 +150,7 @@ def run_one(method: str, data: Path, out: Path, extra: list[str]) -> dict:
     slam.write_outputs(mesh=False)
     tr = slam.trajectory()
     n_total = len(slam.schedule)
-    res = {"method": method, "scene": data.name, "status": summary["status"],
+    res = {"method": method, "scene": data.name, "seed": seed, "status": summary["status"],
            "frames_processed": summary["frames_processed"], "frames_total": n_total,
            "failed_at": summary["failed_at"], "seconds": wall,
            "s_per_frame": wall / max(1, summary["frames_processed"]),
@@ -159,27 +166,63 @@ def run_one(method: str, data: Path, out: Path, extra: list[str]) -> dict:
     return res
 
 
-def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
-    def cell(r):
-        if r is None:
-            return "—"
+def cell(rs: list[dict]) -> str:
+    """One seed: aligned / unaligned ATE or F(n). Several: mean ± std of the completed runs'
+    aligned ATE and F(n) per lost run."""
+    if not rs:
+        return "—"
+    if len(rs) == 1:
+        r = rs[0]
         if r["status"] != "completed":
             return f"F({r['failed_at']})"
         return f"{r['ate_cm']:.2f} / {r['unaligned_cm']:.1f}"
+    ok = [r["ate_cm"] for r in rs if r["status"] == "completed"]
+    parts = [f"{np.mean(ok):.2f} ± {np.std(ok):.2f}" if len(ok) > 1 else f"{ok[0]:.2f}"] if ok else []
+    parts += [f"F({r['failed_at']})" for r in rs if r["status"] != "completed"]
+    return ", ".join(parts)
 
-    by = {(r["scene"], r["method"]): r for r in rows}
-    lines = ["ATE RMSE aligned / unaligned (cm; F(n) = lost after n frames), per scene:", "",
-             "| method | " + " | ".join(scenes) + " | s/frame | track s: RGB-D / event-only frame |",
-             "|---|" + "---|" * (len(scenes) + 2)]
+
+def verdict(ours: list[dict], base: list[dict]) -> tuple[str, str]:
+    """(rule verdict, mean-only verdict) of ``ours`` against ``base`` on one scene (see the
+    module docstring)."""
+    if not ours or not base:
+        return "—", "—"
+    if any(r["status"] != "completed" for r in ours):
+        return "lost", "lost"
+    m_ours = float(np.mean([r["ate_cm"] for r in ours]))
+    ok = [r["ate_cm"] for r in base if r["status"] == "completed"]
+    mean_only = "—" if not ok else ("win" if m_ours < np.mean(ok) else "loss")
+    if len(ok) < len(base):
+        return "win (base lost)", mean_only
+    return ("win" if m_ours < np.mean(ok) else "loss"), mean_only
+
+
+def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
+    by: dict = {}
+    for r in rows:
+        by.setdefault((r["scene"], r["method"]), []).append(r)
+    multi = any(len(v) > 1 for v in by.values())
+    what = ("aligned ATE RMSE, mean ± std over the completed seeds, F(n) = a seed lost after n frames"
+            if multi else "ATE RMSE aligned / unaligned (cm; F(n) = lost after n frames)")
+    lines = [f"{what}, per scene (cm):", "",
+             "| method | seeds | " + " | ".join(scenes) + " | s/frame | track s: RGB-D / event-only frame |",
+             "|---|---|" + "---|" * (len(scenes) + 2)]
     for m in methods:
-        rs = [by.get((s, m)) for s in scenes]
-        done = [r for r in rs if r is not None]
+        rs = [by.get((s, m), []) for s in scenes]
+        done = [r for c in rs for r in c]
+        n_seeds = len({r.get("seed", 0) for r in done})
         spf = np.mean([r["s_per_frame"] for r in done]) if done else float("nan")
         tr = [r["track_s_rgbd"] for r in done if r.get("track_s_rgbd")]
         te = [r["track_s_event"] for r in done if r.get("track_s_event")]
         trk = (f"{np.mean(tr):.2f} / {np.mean(te):.2f}" if tr and te else
                (f"{np.mean(tr):.2f} / —" if tr else "—"))
-        lines.append(f"| {m} | " + " | ".join(cell(r) for r in rs) + f" | {spf:.2f} | {trk} |")
+        lines.append(f"| {m} | {n_seeds} | " + " | ".join(cell(c) for c in rs) + f" | {spf:.2f} | {trk} |")
+    if "default" in methods and "nice_x" in methods:
+        vs = [verdict(by.get((s, "default"), []), by.get((s, "nice_x"), [])) for s in scenes]
+        lines += ["", "default vs nice_x per scene: " + "; ".join(
+            f"{s}: {v} (mean only: {mo})" for s, (v, mo) in zip(scenes, vs))]
+        wins = sum(v.startswith("win") for v, _ in vs)
+        lines.append(f"default beats nice_x on {wins} of {len(scenes)} scenes")
     return "\n".join(lines)
 
 
@@ -192,7 +235,8 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=160)
     ap.add_argument("--height", type=int, default=90)
     ap.add_argument("--speed", type=float, default=1.3, help="camera speed factor (1 = 1 cm/frame)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="scene generation seed")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="run seeds (config key seed)")
     ap.add_argument("--root", type=Path, default=Path("/tmp/evennicer_bench"))
     ap.add_argument("--results", type=Path, default=None, help="JSON lines (default ROOT/results.jsonl)")
     ap.add_argument("--set", action="append", default=[], help="extra config override for every run")
@@ -213,23 +257,28 @@ def main() -> int:
                            args.speed, args.seed)
             mo = motion(d, 5)
             log(f"{d.name}: {mo}")
-            for m in args.methods:
-                if res_path.is_file():  # another process may have done it meanwhile
-                    rows = [json.loads(x) for x in res_path.read_text().splitlines() if x.strip()]
-                if any(r["scene"] == d.name and r["method"] == m for r in rows):
-                    continue
-                log(f"run {m} on {d.name}")
-                try:
-                    r = run_one(m, d, args.root / "runs" / f"{d.name}_{m}", args.set)
-                except Exception as e:  # noqa: BLE001 - a crash is a result too
-                    r = {"method": m, "scene": d.name, "status": "error", "failed_at": None,
-                         "error": f"{type(e).__name__}: {e}", "s_per_frame": float("nan")}
-                r.update(mo)
-                r["sets"] = args.set
-                rows.append(r)
-                with open(res_path, "a") as fh:
-                    fh.write(json.dumps(r) + "\n")
-                log(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
+            for seed in args.seeds:
+                for m in args.methods:
+                    if res_path.is_file():  # another process may have done it meanwhile
+                        rows = [json.loads(x) for x in res_path.read_text().splitlines() if x.strip()]
+                    if any(r["scene"] == d.name and r["method"] == m and r.get("seed", 0) == seed
+                           for r in rows):
+                        continue
+                    log(f"run {m} seed {seed} on {d.name}")
+                    run_dir = args.root / "runs" / (f"{d.name}_{m}" + (f"_seed{seed}" if seed else ""))
+                    try:
+                        r = run_one(m, d, run_dir, args.set, seed)
+                    except Exception as e:  # noqa: BLE001 - a crash is a result too
+                        r = {"method": m, "scene": d.name, "seed": seed, "status": "error",
+                             "failed_at": None, "error": f"{type(e).__name__}: {e}",
+                             "s_per_frame": float("nan")}
+                    r.update(mo)
+                    r["sets"] = args.set
+                    rows.append(r)
+                    with open(res_path, "a") as fh:
+                        fh.write(json.dumps(r) + "\n")
+                    log(json.dumps({k: (round(v, 3) if isinstance(v, float) else v)
+                                    for k, v in r.items()}))
     names = sorted({r["scene"] for r in rows if r["scene"].endswith(tag)},
                    key=lambda s: args.scenes.index(s.split("_")[0]) if s.split("_")[0] in args.scenes else 99)
     methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
