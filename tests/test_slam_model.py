@@ -259,6 +259,22 @@ def test_bf16_autocast_close_to_float32():
     assert not torch.equal(r16, r32)
 
 
+def test_bf16_autocast_keeps_the_fourier_embedding_float32():
+    """Over a room-sized bound with the paper's Fourier scale (25) the embedding's arguments
+    reach tens of radians; in bf16 they would be off by ~0.1 rad (the occupancies by ~35 %)."""
+    g = GridConfig(bound=[[-3, 3], [-3, 3], [-2, 2]])
+    m = SceneModel(g, DecodersConfig(geometry="online", fourier_scale=25.0), scene_bound(g), seed=0)
+    with torch.no_grad():
+        for _, v in m.grids.items():
+            v.normal_(0, 0.5, generator=torch.Generator().manual_seed(1))
+    p = (torch.rand(5000, 3, generator=torch.Generator().manual_seed(2)) * 2 - 1) \
+        * torch.tensor([2.9, 2.9, 1.9])
+    with torch.no_grad():
+        r32, _ = m.query(p, "color")
+        r16, _ = m.query(p, "color", autocast_bf16=True)
+    assert float((r16 - r32).abs().max() / r32.abs().max()) < 0.02
+
+
 def test_load_nice_checkpoint_layout(tmp_path):
     cfg = DecodersConfig()
     src = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(5))

@@ -133,8 +133,10 @@ class SceneModel(nn.Module):
         f_col = self.features(points, "color", grids) if stage == "color" else None
         mlps = [dec.middle] + ([dec.fine] if f_fine is not None else [])
         mlps += [dec.color] if f_col is not None else []
+        # the Fourier embedding stays float32: |p @ B| reaches tens of radians, where bf16's
+        # 8-bit mantissa would put ~0.1 rad of error into every sin
+        embs = _embed_all(mlps, points)
         with _autocast(points, autocast_bf16):
-            embs = _embed_all(mlps, points)
             occ = dec.middle(points, f_mid, embs[0])
             if f_fine is not None:
                 occ = occ + dec.fine(points, (f_fine, f_mid.detach()), embs[1])
