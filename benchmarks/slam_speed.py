@@ -151,17 +151,12 @@ def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
     from evennicer.slam.tracker import Tracker
 
     dev = torch.device("cpu")
-    # mlp: fp32 = every decoder pass float32; bf16 = every pass in bf16 autocast; "nograd-bf16"
-    # = only the gradient-free pass of a pruned render in bf16 (rendering.prune_bf16, the default)
-    print(f"{'samples':>8} {'prune':>6} {'mlp':>11} | {'track ms':>8} {'(cpu)':>7}")
-    modes = {"fp32": (False, False), "nograd-bf16": (False, True), "bf16": (True, False)}
+    print(f"{'samples':>8} {'prune':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
     for ns, nsurf in ((32, 16), (16, 8)):
         for prune in (0.0, 1e-4):
-            for name, (bf, pbf) in modes.items():
-                if prune == 0 and name == "nograd-bf16":
-                    continue  # no gradient-free pass without pruning
+            for bf in (False, True):
                 rcfg = dataclasses.replace(cfg.rendering, n_samples=ns, n_surface=nsurf, autocast_bf16=bf,
-                                           prune_eps=prune, prune_bf16=pbf)
+                                           prune_eps=prune)
                 tcfg = dataclasses.replace(cfg.tracking, pixels=200)
                 tr = Tracker(tcfg, rcfg, ds.camera, dev)
                 with model.frozen():
@@ -172,7 +167,8 @@ def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
                         fn(pose).loss.backward()
 
                     w, c = time_it(step, iters)
-                print(f"{ns + nsurf:>8} {prune:>6g} {name:>11} | {w:8.1f} {c:7.1f}", flush=True)
+                print(f"{ns + nsurf:>8} {prune:>6g} {'bf16' if bf else 'fp32':>5} | {w:8.1f} {c:7.1f}",
+                      flush=True)
 
 
 def main() -> None:

@@ -203,21 +203,20 @@ def test_render_image_accepts_numpy_pose_and_lowres_depth():
         render_image(m, cam, c2w, RenderingConfig(), depth=np.ones((5, 5), np.float32), scale=0.5)
 
 
-@pytest.mark.parametrize("eps,bf16", [(1e-4, False), (1e-4, True), (1e-3, True)])
-def test_pruned_rendering_matches_the_full_one(eps, bf16):
+@pytest.mark.parametrize("eps", [1e-4, 1e-3])
+def test_pruned_rendering_matches_the_full_one(eps):
     """The tracker's pruned pass (differentiable query only where a gradient can come from) gives
-    the full render's outputs and pose gradient, while querying far fewer samples; also with its
-    gradient-free pass in bf16 (``prune_bf16``)."""
+    the full render's outputs and pose gradient, while querying far fewer samples."""
     m = _plane_model("numba", torch.float32, slope=4.0).freeze()
     cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
     g = torch.Generator().manual_seed(1)
     u = torch.randint(0, 16, (40,), generator=g).float()
     v = torch.randint(0, 12, (40,), generator=g).float()
     depth = torch.rand(40, generator=g) * 0.2 + 1.1
-    cfg = RenderingConfig(n_samples=16, n_surface=8, prune_bf16=bf16)
+    cfg = RenderingConfig(n_samples=16, n_surface=8)
     calls = []
     query = m.query
-    m.query = lambda p, *a, **k: (calls.append((len(p), k.get("autocast_bf16"))), query(p, *a, **k))[1]
+    m.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
     res = []
     for prune in (0.0, eps):
         calls.clear()
@@ -230,8 +229,7 @@ def test_pruned_rendering_matches_the_full_one(eps, bf16):
         (gr,) = torch.autograd.grad(loss, c2w)
         res.append((out, gr, list(calls)))
     (full, g_full, c_full), (pr, g_pr, c_pr) = res
-    assert [n for n, _ in c_full] == [40 * 24] and len(c_pr) == 2 and c_pr[1][0] < 0.6 * c_pr[0][0]
-    assert [b for _, b in c_pr] == [bf16, False]  # the differentiable pass stays float32
+    assert c_full == [40 * 24] and len(c_pr) == 2 and c_pr[1] < 0.6 * c_pr[0]
     torch.testing.assert_close(pr.depth, full.depth, atol=50 * eps, rtol=0)
     torch.testing.assert_close(pr.rgb, full.rgb, atol=50 * eps, rtol=0)
     assert g_full.abs().sum() > 0

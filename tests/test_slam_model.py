@@ -275,6 +275,45 @@ def test_bf16_autocast_keeps_the_fourier_embedding_float32():
     assert float((r16 - r32).abs().max() / r32.abs().max()) < 0.02
 
 
+def _nice_mlp_reference(m, p, c):
+    """NICE-SLAM's MLP loop, literally: h = relu(L_i(h)) + fc_c[i](c), concat [gamma(p), h]
+    after block 2."""
+    e = m.embedder(p)
+    h = e
+    for i, layer in enumerate(m.pts_linears):
+        h = torch.relu(layer(h)) + m.fc_c[i](c)
+        if i == 2:
+            h = torch.cat([e, h], -1)
+    return m.output_linear(h)
+
+
+def test_fused_mlp_equals_nice_loop():
+    """The fused forward (feature terms accumulated by addmm, their biases carried into the next
+    layer) computes NICE-SLAM's function, with the same gradients to points, features and every
+    weight (float64)."""
+    dec = NiceDecoders(DecodersConfig(), 32, generator=torch.Generator().manual_seed(3)).double()
+    with torch.no_grad():
+        for m in (dec.fine, dec.color):
+            for lin in m.fc_c:
+                lin.bias.normal_(0, 0.5, generator=torch.Generator().manual_seed(4))
+    g = torch.Generator().manual_seed(5)
+    p = torch.randn(50, 3, generator=g, dtype=torch.float64).requires_grad_()
+    f_fine = torch.randn(50, 32, generator=g, dtype=torch.float64).requires_grad_()
+    f_mid = torch.randn(50, 32, generator=g, dtype=torch.float64).requires_grad_()
+    for m, args, cat in ((dec.fine, (f_fine, f_mid), torch.cat([f_fine, f_mid], -1)),
+                         (dec.color, f_fine, f_fine)):
+        out = m(p, args)
+        ref = _nice_mlp_reference(m, p, cat)
+        torch.testing.assert_close(out, ref)
+        params = [p, f_fine, f_mid] + list(m.parameters())
+        g_out = torch.autograd.grad(out.sum(), params, allow_unused=True)
+        g_ref = torch.autograd.grad(ref.sum(), params, allow_unused=True)
+        for a, b in zip(g_out, g_ref):
+            assert (a is None) == (b is None)
+            if a is not None:
+                torch.testing.assert_close(a, b)
+
+
 def test_load_nice_checkpoint_layout(tmp_path):
     cfg = DecodersConfig()
     src = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(5))

@@ -100,10 +100,6 @@ class RenderingConfig:
                            doc="renders with a pose gradient only (tracking, event loss): the "
                                "differentiable decoder pass only at samples whose gradient can "
                                "exceed this (render.prune_mask); 0 = every sample")
-    prune_bf16: bool = opt(True, doc="CPU: run the gradient-free occupancy pass of pruned renders "
-                                     "(which only selects samples and fills the ones below "
-                                     "prune_eps) in bf16 autocast; the differentiable pass stays "
-                                     "float32")
 
 
 @dataclass

@@ -118,8 +118,6 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     from detached rays), so the pose gradient flows only through ``p = o + z d``.
 
     ``prune`` > 0 (the tracker, map frozen): a gradient-free pass of the occupancy decoders first,
-    (in bf16 autocast on CPU with ``cfg.prune_bf16``: a relative error of ~4e-3 in occupancies
-    that only select samples and fill those whose contribution is below ``prune``),
     then the full, differentiable query only at samples that can carry a gradient: transmittance
     T > prune and either alpha (1 - alpha) > prune (the occupancy still responds to the point) or
     weight > prune. The other samples keep their no-grad occupancy and zero colour; their
@@ -137,8 +135,7 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
         return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
     with torch.no_grad():
         geo = "fine" if stage == "color" else stage
-        bf16 = cfg.autocast_bf16 or (cfg.prune_bf16 and flat.device.type == "cpu")
-        raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=bf16)
+        raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
         idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
     raw_k, rgb_k = model.query(flat[idx], stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
     raw = raw0.index_put((idx,), raw_k)
