@@ -166,12 +166,12 @@ def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0)
     return res
 
 
-def cell(rs: list[dict]) -> str:
-    """One seed: aligned / unaligned ATE or F(n). Several: mean ± std of the completed runs'
-    aligned ATE and F(n) per lost run."""
+def cell(rs: list[dict], multi: bool = False) -> str:
+    """One seed: aligned / unaligned ATE or F(n) (aligned only in a table with several seeds).
+    Several: mean ± std of the completed runs' aligned ATE and F(n) per lost run."""
     if not rs:
         return "—"
-    if len(rs) == 1:
+    if len(rs) == 1 and not multi:
         r = rs[0]
         if r["status"] != "completed":
             return f"F({r['failed_at']})"
@@ -216,7 +216,8 @@ def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
         te = [r["track_s_event"] for r in done if r.get("track_s_event")]
         trk = (f"{np.mean(tr):.2f} / {np.mean(te):.2f}" if tr and te else
                (f"{np.mean(tr):.2f} / —" if tr else "—"))
-        lines.append(f"| {m} | {n_seeds} | " + " | ".join(cell(c) for c in rs) + f" | {spf:.2f} | {trk} |")
+        lines.append(f"| {m} | {n_seeds} | " + " | ".join(cell(c, multi) for c in rs)
+                     + f" | {spf:.2f} | {trk} |")
     if "default" in methods and "nice_x" in methods:
         vs = [verdict(by.get((s, "default"), []), by.get((s, "nice_x"), [])) for s in scenes]
         lines += ["", "default vs nice_x per scene: " + "; ".join(
