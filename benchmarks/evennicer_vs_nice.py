@@ -13,9 +13,8 @@ what is done), and the markdown table is printed at the end.
 
 With several ``--seeds`` (the run seed: pixel sampling, network init) a cell is the mean ± std
 of the completed runs plus F(n) for each lost one, and a verdict line per scene says whether
-``default`` beats ``nice_x``: it must complete every seed, and then it wins where ``nice_x``
-lost a seed (a lost run ranks below any completed one, as the paper's tables read F(n)) or has
-a lower mean ATE than its completed seeds; the mean-only comparison is printed beside it.
+``default`` beats ``nice_x``: it must complete every seed and have the lower mean ATE over the
+completed seeds (the seeds ``nice_x`` lost are counted beside it).
 
 Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
   nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
@@ -182,19 +181,18 @@ def cell(rs: list[dict], multi: bool = False) -> str:
     return ", ".join(parts)
 
 
-def verdict(ours: list[dict], base: list[dict]) -> tuple[str, str]:
-    """(rule verdict, mean-only verdict) of ``ours`` against ``base`` on one scene (see the
-    module docstring)."""
+def verdict(ours: list[dict], base: list[dict]) -> str:
+    """``ours`` against ``base`` on one scene: 'lost' when ours lost a seed, else 'win' / 'loss'
+    by the mean ATE of the completed seeds (with how many seeds ``base`` lost)."""
     if not ours or not base:
-        return "—", "—"
+        return "—"
     if any(r["status"] != "completed" for r in ours):
-        return "lost", "lost"
-    m_ours = float(np.mean([r["ate_cm"] for r in ours]))
+        return "lost"
     ok = [r["ate_cm"] for r in base if r["status"] == "completed"]
-    mean_only = "—" if not ok else ("win" if m_ours < np.mean(ok) else "loss")
-    if len(ok) < len(base):
-        return "win (base lost)", mean_only
-    return ("win" if m_ours < np.mean(ok) else "loss"), mean_only
+    lost = f" (base lost {len(base) - len(ok)})" if len(ok) < len(base) else ""
+    if not ok:
+        return "win" + lost
+    return ("win" if np.mean([r["ate_cm"] for r in ours]) < np.mean(ok) else "loss") + lost
 
 
 def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
@@ -220,9 +218,9 @@ def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
                      + f" | {spf:.2f} | {trk} |")
     if "default" in methods and "nice_x" in methods:
         vs = [verdict(by.get((s, "default"), []), by.get((s, "nice_x"), [])) for s in scenes]
-        lines += ["", "default vs nice_x per scene: " + "; ".join(
-            f"{s}: {v} (mean only: {mo})" for s, (v, mo) in zip(scenes, vs))]
-        wins = sum(v.startswith("win") for v, _ in vs)
+        lines += ["", "default vs nice_x per scene (mean ATE): " + "; ".join(
+            f"{s}: {v}" for s, v in zip(scenes, vs))]
+        wins = sum(v.startswith("win") for v in vs)
         lines.append(f"default beats nice_x on {wins} of {len(scenes)} scenes")
     return "\n".join(lines)
 

@@ -99,7 +99,7 @@ class MLP(nn.Module):
         into the relu output by one ``addmm`` per part, and its bias ``fc_c[i].bias`` is carried
         into the next layer's bias (W (h + b_c) + b = W h + (W b_c + b)); the skip layer's
         ``[gamma(p), h]`` is never concatenated. No separate (N, hidden) additions, no strided
-        views of one wide matmul: 1.6-2x less time per gradient-free pass at 4800 points."""
+        views of one wide matmul (``benchmarks/mlp_fusion_ab.py``)."""
         e = self.embedder(p) if emb is None else emb
         parts = c if isinstance(c, tuple) else (c,)
         k = e.shape[-1]
