@@ -19,7 +19,8 @@ completed seeds (the seeds ``nice_x`` lost are counted beside it).
 Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
   nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
   nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ... (§7.5 a)
-  default   EvenNICER, our default mode (sparse log-intensity loss, map-rendered reference)
+  default   EvenNICER, our default mode (sparse log-intensity loss, map-rendered reference,
+            rotation only on event-only frames)
   paper     EvenNICER, the paper's equations (dense)
   faithful  EvenNICER, the authors' code (GT-depth leak, uint8 target, NEAREST, ...)
   dense     EvenNICER, default mode with the dense loss (paper + coarse-to-fine kernels)
@@ -64,6 +65,9 @@ ABLATIONS = {
     "abl_prior": ("default", ["events.motion_prior=0.01"]),
     "abl_lr3x": ("default", ["events.event_only_lr=0.003"]),
     "abl_se3": ("default", ["tracking.parametrization=se3"]),
+    # translation lr on event-only frames (default 0: translation from the constant-speed guess)
+    "abl_tf03": ("default", ["events.event_only_trans_lr_factor=0.3"]),
+    "abl_tf1": ("default", ["events.event_only_trans_lr_factor=1"]),
     "dense_prior": ("dense", ["events.motion_prior=0.05"]),
     "dense_ref_render": ("dense", ["events.reference=render"]),
     "dense_k9": ("dense", ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"]),
@@ -117,9 +121,9 @@ class TimedTracker:
         self.times = {"rgbd": [], "event": []}
         tracker.track = self
 
-    def __call__(self, model, rgb, depth, init, extra_terms=None, iters=None, lr=None):
+    def __call__(self, model, rgb, depth, init, extra_terms=None, **kw):
         t0 = time.perf_counter()
-        res = self.inner(model, rgb, depth, init, extra_terms, iters=iters, lr=lr)
+        res = self.inner(model, rgb, depth, init, extra_terms, **kw)
         kind = "rgbd" if rgb is not None else "event"
         self.times[kind].append(time.perf_counter() - t0)
         return res

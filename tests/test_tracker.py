@@ -74,6 +74,30 @@ def test_best_pose_selection_on_a_toy_loss(mode):
         assert ls[k + 1] > ls[k]
 
 
+@pytest.mark.parametrize("kind", ["quat", "se3"])
+def test_translation_lr_factor_scales_only_the_translation(kind):
+    """trans_lr_factor 0 keeps the guess's translation (rotation still optimised); 0.5 moves
+    it by about half of what factor 1 moves it (Adam's first steps are lr-sized)."""
+    cfg = cfg_for(f"tracking.parametrization={kind}", "tracking.const_speed=false")
+    tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
+    init = np.eye(4)
+    init[:3, 3] = [0.05, -0.03, 0.02]
+
+    class RotTransTerm(QuadraticTerm):
+        def loss(self, c2w, iteration):  # pulls the translation to 0 and the rotation away
+            return super().loss(c2w, iteration) + ((c2w[:3, :3] - torch.eye(3)) ** 2).sum() \
+                - 0.1 * c2w[0, 1]
+
+    moved = {}
+    for f in (0.0, 0.5, 1.0):
+        res = tr.track(None, None, None, init, [RotTransTerm([0, 0, 0])], iters=4, lr=0.002,
+                       trans_lr_factor=f)
+        moved[f] = np.linalg.norm(res.c2w[:3, 3] - init[:3, 3])
+        assert not np.allclose(res.c2w[:3, :3], init[:3, :3], atol=1e-5)
+    assert moved[0.0] < 1e-6  # float32 round trip; se(3): init @ exp([0, w]) keeps it too
+    assert 0.3 * moved[1.0] < moved[0.5] < 0.7 * moved[1.0]
+
+
 def test_event_only_frame_without_terms_returns_the_guess():
     cfg = cfg_for()
     tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)

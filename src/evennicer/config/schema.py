@@ -217,6 +217,9 @@ class EventsConfig:
     event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
                                                        "null = mode's (faithful/paper: tracking.iters)")
     event_only_lr: float | None = opt(None, lo=0.0, doc="null = mode's (faithful/paper: tracking.lr)")
+    event_only_trans_lr_factor: float | None = opt(
+        None, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
+                          "constant-speed guess); null = mode's (faithful/paper: 1)")
     motion_prior: float | None = opt(None, lo=0.0,
                                      doc="weight of a constant-velocity prior (per cm / degree)")
     render_depth: str | None = opt(None, choices=("gt", "initial", "uniform"),

@@ -28,7 +28,9 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
   the surface samples); best pose by the total loss, pre-step.
 * ``default``: the sparse log-intensity loss (below) with the reference image rendered from the
   map at the reference frame's estimated pose, so that the map's own appearance error cancels
-  between reference and current render instead of reading as events. With ``loss: dense`` it is
+  between reference and current render instead of reading as events; on event-only frames only
+  the rotation is optimised (``event_only_trans_lr_factor: 0``, the translation kept at the
+  constant-speed guess; the RGB-D frames correct it). With ``loss: dense`` it is
   ``paper`` plus coarse-to-fine kernels (the paper's future work). Both measured by
   ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md).
 
@@ -76,21 +78,25 @@ MODE_PRESETS: dict[str, dict] = {
     "faithful": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=1.0,
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
-                     event_only_iters=None, event_only_lr=None, motion_prior=0.0),
+                     event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
+                     motion_prior=0.0),
     "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
-                  event_only_iters=None, event_only_lr=None, motion_prior=0.0),
+                  event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
+                  motion_prior=0.0),
     # default = the sparse log-intensity loss against the map's own image at the reference pose:
     # on 4 synthetic scenes at tau 5 (benchmarks/evennicer_vs_nice.py, docs/benchmarks.md) it had
     # a lower aligned ATE than the dense loss of the paper + coarse-to-fine kernels [15, 9, 5] (the
-    # previous default, still `loss: dense`) on every scene, at a fifth of the cost; it does not
-    # yet beat constant-speed NICE-SLAM on every scene (issue 7).
+    # previous default, still `loss: dense`) on every scene, at a fifth of the cost. On event-only
+    # frames it optimises the rotation only (event_only_trans_lr_factor 0): the translation stays
+    # at the constant-speed guess, which the same benchmark measured better than letting the
+    # weakly constrained photometric loss move it (abl_tf1 / abl_tf03 rows).
     "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
                     render_depth="initial", event_only_iters=None, event_only_lr=None,
-                    motion_prior=0.0),
+                    event_only_trans_lr_factor=0.0, motion_prior=0.0),
 }
 
 
@@ -115,6 +121,7 @@ class EventSettings:
     reference: str
     event_only_iters: int | None
     event_only_lr: float | None
+    event_only_trans_lr_factor: float
     motion_prior: float
     contrast: float
     sparse_pixels: int
@@ -370,6 +377,12 @@ class EventTerm:
         if not rgbd and self.event_only_lr is not None:
             return float(self.event_only_lr)
         return float(default_lr)
+
+    def trans_lr_factor(self, rgbd: bool) -> float:
+        """The translation's lr relative to the frame's: the resolved
+        ``event_only_trans_lr_factor`` on event-only frames, 1 on RGB-D frames."""
+        f = self.s.event_only_trans_lr_factor
+        return 1.0 if rgbd or f is None else float(f)
 
     def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None,
                     n_iters: int | None = None) -> None:

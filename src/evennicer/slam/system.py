@@ -33,7 +33,8 @@ same arguments (``evennicer.slam.event_loss.build_event_terms``; the events laye
 (``begin_frame``, ``loss``, optional ``end_frame``, ``state_dict``/``load_state_dict``,
 ``select_by_term``). Optional term hooks read here: ``iterations(rgbd, default_iters)`` and
 ``learning_rate(rgbd, default_lr)`` (per-frame overrides, e.g. on event-only frames; without
-them ``events.event_only_iters`` / ``events.event_only_lr`` apply on frames without RGB-D), a
+them ``events.event_only_iters`` / ``events.event_only_lr`` apply on frames without RGB-D),
+``trans_lr_factor(rgbd)`` (the translation's lr relative to the frame's lr), a
 ``best_pose`` attribute (``pre_step`` / ``post_step``, overriding ``tracking.best_pose``), and
 ``begin_frame(..., n_iters=N)`` receives the frame's iteration count when it accepts it.
 
@@ -242,9 +243,10 @@ class SLAM:
             self._ref_img = (t_ref, f.rgb, f.depth)
         return ReferenceFrame(t_ref, self._ref_img[1], self._ref_img[2], s.ref[1])
 
-    def _frame_iters_lr(self, rgbd: bool) -> tuple[int, float]:
+    def _frame_iters_lr(self, rgbd: bool) -> tuple[int, float, float]:
+        """(iterations, lr, translation lr factor) of a frame."""
         cfg = self.cfg
-        iters, lr = cfg.tracking.iters, cfg.tracking.lr
+        iters, lr, tf = cfg.tracking.iters, cfg.tracking.lr, 1.0
         if not rgbd:
             if cfg.events.event_only_iters is not None:
                 iters = cfg.events.event_only_iters
@@ -255,7 +257,9 @@ class SLAM:
                 iters = int(term.iterations(rgbd, iters))
             if hasattr(term, "learning_rate"):
                 lr = float(term.learning_rate(rgbd, lr))
-        return iters, lr
+            if hasattr(term, "trans_lr_factor"):
+                tf *= float(term.trans_lr_factor(rgbd))
+        return iters, lr, tf
 
     def _initial_guess(self) -> np.ndarray:
         s = self.state
@@ -282,7 +286,7 @@ class SLAM:
         else:
             init = self._initial_guess()
             ref = self._reference()
-            iters, lr = self._frame_iters_lr(rgbd)
+            iters, lr, tf = self._frame_iters_lr(rgbd)
             for term in self.terms:
                 try:
                     term.begin_frame(frame, init, ref, rgbd, n_iters=iters)
@@ -293,7 +297,7 @@ class SLAM:
                 self.tracker.cfg = dataclasses.replace(cfg.tracking, best_pose=best_pose)
             res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
-                                     iters=iters, lr=lr)
+                                     iters=iters, lr=lr, trans_lr_factor=tf)
             self.last_loss = res.loss
             reason = self.lost.check(res, s.est[-1], rgbd)
             if reason is not None:

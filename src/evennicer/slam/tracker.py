@@ -212,10 +212,11 @@ class Tracker:
     # ------------------------------------------------------------------ tracking
     def track(self, model, rgb: np.ndarray | None, depth: np.ndarray | None,
               init_c2w: np.ndarray, extra_terms: list | None = None, iters: int | None = None,
-              lr: float | None = None) -> TrackResult:
+              lr: float | None = None, trans_lr_factor: float = 1.0) -> TrackResult:
         """Optimise the pose of one frame from ``init_c2w`` (4, 4). RGB-D (rgb (H, W, 3),
         depth (H, W)) may be None on event-only frames; then only ``extra_terms`` drive it, and
-        with no terms the initial guess is returned unchanged."""
+        with no terms the initial guess is returned unchanged. ``iters`` / ``lr`` override the
+        config's for this frame; the translation's lr is ``lr * trans_lr_factor``."""
         extra_terms = list(extra_terms or [])
         rgbd = rgb is not None and depth is not None
         n_iters = self.cfg.iters if iters is None else iters
@@ -225,7 +226,7 @@ class Tracker:
         with frozen(model):
             rgbd_f = self.rgbd_loss_fn(model, rgb, depth) if rgbd else None
             return self._optimise(init_c2w, rgbd_f, extra_terms, n_iters,
-                                  self.cfg.lr if lr is None else lr)
+                                  self.cfg.lr if lr is None else lr, trans_lr_factor)
 
     def _evaluate(self, c2w: torch.Tensor, rgbd_f, terms: list, it: int):
         """Total loss, selection loss, depth residual, ray count (or None when no rays)."""
@@ -251,11 +252,12 @@ class Tracker:
             sel = rgbd_sel if rgbd_sel is not None else total
         return total, sel, resid, n
 
-    def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr) -> TrackResult:
+    def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr, trans_lr_factor=1.0
+                  ) -> TrackResult:
         cfg = self.cfg
         pose = PoseParam(init_c2w, cfg.parametrization, self.device)
         opt = torch.optim.Adam([{"params": [pose.rot], "lr": lr * cfg.rot_lr_factor},
-                                {"params": [pose.trans], "lr": lr}])
+                                {"params": [pose.trans], "lr": lr * trans_lr_factor}])
         best = pose.snapshot()
         best_sel = float("inf")
         best_loss, best_resid, best_n = float("nan"), float("nan"), 0
