@@ -49,8 +49,8 @@ pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).
 Sparse variant (``events.loss: sparse``)
 ----------------------------------------
 A log-intensity consistency loss (reference §15 item 4) at ``sparse_pixels`` rays (a share
-``sparse_event_fraction`` drawn from pixels with events, the rest uniform), rendered with
-``render_rays`` at full resolution: the analytic event model inverted,
+``sparse_event_fraction`` drawn without replacement from pixels with events, the rest uniform),
+rendered with ``render_rays`` at full resolution: the analytic event model inverted,
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
 L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
 
@@ -599,7 +599,10 @@ class EventTerm:
         ev_idx = np.flatnonzero(acc.sum(0).reshape(-1) > 0)
         picks = []
         if n_ev > 0 and ev_idx.size > 0:
-            picks.append(gen.choice(ev_idx, size=n_ev, replace=ev_idx.size < n_ev))
+            # without replacement: a window with fewer event pixels than n_ev takes each once and
+            # fills up uniformly (drawing with replacement weighted a few pixels' quantisation
+            # remainders many times over, which moved the loss minimum off the true pose)
+            picks.append(gen.choice(ev_idx, size=min(n_ev, ev_idx.size), replace=False))
         n_rest = n - sum(p.size for p in picks)
         picks.append(gen.integers(0, H * W, size=n_rest))
         flat = np.concatenate(picks)
