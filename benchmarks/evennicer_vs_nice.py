@@ -68,6 +68,8 @@ ABLATIONS = {
     # translation lr on event-only frames (default 0: translation from the constant-speed guess)
     "abl_tf03": ("default", ["events.event_only_trans_lr_factor=0.3"]),
     "abl_tf1": ("default", ["events.event_only_trans_lr_factor=1"]),
+    # fewer sparse rays (cost of an event-only frame)
+    "abl_px250": ("default", ["events.sparse_pixels=250"]),
     "dense_prior": ("dense", ["events.motion_prior=0.05"]),
     "dense_ref_render": ("dense", ["events.reference=render"]),
     "dense_k9": ("dense", ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"]),
