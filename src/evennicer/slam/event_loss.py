@@ -88,10 +88,11 @@ MODE_PRESETS: dict[str, dict] = {
     # default = the sparse log-intensity loss against the map's own image at the reference pose:
     # on 4 synthetic scenes at tau 5 (benchmarks/evennicer_vs_nice.py, docs/benchmarks.md) it had
     # a lower aligned ATE than the dense loss of the paper + coarse-to-fine kernels [15, 9, 5] (the
-    # previous default, still `loss: dense`) on every scene, at a fifth of the cost. On event-only
-    # frames it optimises the rotation only (event_only_trans_lr_factor 0): the translation stays
-    # at the constant-speed guess, which the same benchmark measured better than letting the
-    # weakly constrained photometric loss move it (abl_tf1 / abl_tf03 rows).
+    # previous default, still `loss: dense`) on every scene, at a third to a fifth of the cost. On
+    # event-only frames it optimises the rotation only (event_only_trans_lr_factor 0): the
+    # translation stays at the constant-speed guess, which the same benchmark measured better, on
+    # the 4 scenes it was chosen on, than letting the weakly constrained photometric loss move it
+    # (abl_tf1 / abl_tf03 rows).
     "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
