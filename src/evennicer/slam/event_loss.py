@@ -382,8 +382,7 @@ class EventTerm:
     def trans_lr_factor(self, rgbd: bool) -> float:
         """The translation's lr relative to the frame's: the resolved
         ``event_only_trans_lr_factor`` on event-only frames, 1 on RGB-D frames."""
-        f = self.s.event_only_trans_lr_factor
-        return 1.0 if rgbd or f is None else float(f)
+        return 1.0 if rgbd else float(self.s.event_only_trans_lr_factor)
 
     def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None,
                     n_iters: int | None = None) -> None:

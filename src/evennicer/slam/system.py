@@ -243,7 +243,7 @@ class SLAM:
             self._ref_img = (t_ref, f.rgb, f.depth)
         return ReferenceFrame(t_ref, self._ref_img[1], self._ref_img[2], s.ref[1])
 
-    def _frame_iters_lr(self, rgbd: bool) -> tuple[int, float, float]:
+    def _frame_step(self, rgbd: bool) -> tuple[int, float, float]:
         """(iterations, lr, translation lr factor) of a frame."""
         cfg = self.cfg
         iters, lr, tf = cfg.tracking.iters, cfg.tracking.lr, 1.0
@@ -286,7 +286,7 @@ class SLAM:
         else:
             init = self._initial_guess()
             ref = self._reference()
-            iters, lr, tf = self._frame_iters_lr(rgbd)
+            iters, lr, tf = self._frame_step(rgbd)
             for term in self.terms:
                 try:
                     term.begin_frame(frame, init, ref, rgbd, n_iters=iters)
