@@ -1,6 +1,6 @@
 """Time `evennicer demo` end to end and print its table, the wall time and the machine load.
 
-    python benchmarks/demo.py [--tiny] [--out DIR] [--cache DIR]
+    python benchmarks/demo.py [--tiny] [--out DIR] [--cache DIR] [--set KEY=VALUE ...]
 
 A fresh --cache measures scene generation and event simulation too (the default is a new
 temporary folder, so nothing cached is reused)."""
@@ -21,6 +21,7 @@ def main() -> int:
     ap.add_argument("--tiny", action="store_true")
     ap.add_argument("--out", default=None)
     ap.add_argument("--cache", default=None)
+    ap.add_argument("--set", action="append", default=[], help="passed to evennicer demo --set")
     a = ap.parse_args()
     tmp = tempfile.mkdtemp(prefix="evennicer-demo-bench-")
     out = a.out or os.path.join(tmp, "demo")
@@ -28,6 +29,8 @@ def main() -> int:
     cmd = [sys.executable, "-m", "evennicer", "demo", "--out", out, "--cache", cache, "--json", "--force"]
     if a.tiny:
         cmd.append("--tiny")
+    for kv in a.set:
+        cmd += ["--set", kv]
     print(f"load average before: {os.getloadavg()}")
     t0 = time.time()
     r = subprocess.run(cmd, capture_output=True, text=True)

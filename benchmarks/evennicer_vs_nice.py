@@ -110,9 +110,21 @@ def make_scene(name: str, root: Path, frames: int, width: int, height: int, spee
 
 
 def motion(d: Path, tau: int) -> dict:
+    """Camera motion between RGB-D frames, and the fewest pixels with events in an event-loss
+    window (frames t_GT+1..t; the sparse loss draws up to half of its rays from them)."""
+    from evennicer.events.io import EventImages
+
     poses = np.loadtxt(d / "traj.txt").reshape(-1, 4, 4)
     dt = np.linalg.norm(poses[tau::tau, :3, 3] - poses[:-tau:tau, :3, 3], axis=1)
-    return {"min_cm_between_rgbd": float(100 * dt.min()), "mean_cm_between_rgbd": float(100 * dt.mean())}
+    ev = EventImages(d / "events" / "event_images.h5")
+    fewest, window = None, None
+    for t in range(1, len(ev)):
+        e = ev[t].sum(0)  # (H, W) events of frame t
+        window = e if (t - 1) % tau == 0 else window + e  # frames t_GT+1..t
+        n = int((window > 0).sum())
+        fewest = n if fewest is None else min(fewest, n)
+    return {"min_cm_between_rgbd": float(100 * dt.min()), "mean_cm_between_rgbd": float(100 * dt.mean()),
+            "min_event_pixels_per_window": fewest}
 
 
 class TimedTracker:
