@@ -4,13 +4,13 @@ Two backends with the same semantics as ``F.grid_sample(..., mode='bilinear',
 padding_mode='border', align_corners=True)`` on a 5-D input:
 
 * ``grid_sample``: PyTorch's sampler on a permuted view of the channel-last grid;
-* ``numba``: a single-threaded CPU kernel (forward, backward to the points, backward to the
-  grid) wrapped in a ``torch.autograd.Function``. Single-threaded on purpose: on the shared
-  2-core machines a 2-thread numba region next to torch's OpenMP pool was 5-10x slower
-  (stragglers), and the serial kernel already beats grid_sample. Its gradient w.r.t. the
-  points is computed only when asked for, and its gradient w.r.t. the grid only when the grid
-  requires grad, so tracking (frozen map, gradient to the pose through the points) pays for the
-  point gradient alone.
+* ``numba``: a single-threaded CPU kernel (forward, with the point Jacobian when the points
+  require grad, and backward to the grid) wrapped in a ``torch.autograd.Function``.
+  Single-threaded on purpose: on the shared 2-core machines a 2-thread numba region next to
+  torch's OpenMP pool was 5-10x slower (stragglers), and the serial kernel already beats
+  grid_sample. The point Jacobian is made only when the points require grad, and the grid
+  gradient only when the grid does, so tracking (frozen map, gradient to the pose through the
+  points) pays for the point gradient alone.
 
 ``backend="auto"`` picks numba for CPU tensors and grid_sample otherwise.
 Coordinates are normalised to [-1, 1]: x -> W (nx), y -> H (ny), z -> D (nz).
@@ -79,68 +79,67 @@ def _axis(p, n):
     return i0, x - i0, scale
 
 
+@njit(inline="always")
+def _weights(fx, fy, fz):
+    """The 8 trilinear corner weights, corners ordered 000, 100, 010, 110, 001, 101, 011, 111 (xyz)."""
+    ax, ay, az = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    return (ax * ay * az, fx * ay * az, ax * fy * az, fx * fy * az,
+            ax * ay * fz, fx * ay * fz, ax * fy * fz, fx * fy * fz)
+
+
+# The kernels index the grid as rows g (D*H*W, C) and take one row view per corner: the channel
+# loops then run over contiguous rows the compiler vectorises (a flat-index version measured 4-5x
+# slower). Corner rows of node b: b, b+1 (x), b+W (y), b+H*W (z).
+
+
 @njit(fastmath=True, cache=True)
-def _fwd(g, dims, p, out, base, frac, dscale):
-    """g (D*H*W*C,) flat channel-last; p (N, 3); out (N, C); saves base (N,), frac/dscale (N, 3)."""
-    d, h, w, c = dims[0], dims[1], dims[2], dims[3]
-    sx = c
-    sy = w * c
-    sz = h * w * c
+def _fwd(g, dims, p, out, base, frac):
+    """g (D*H*W, C) rows; p (N, 3); out (N, C); saves base (N,) and frac (N, 3)."""
+    d, h, w = dims[0], dims[1], dims[2]
+    sy = w
+    sz = h * w
     for n in range(p.shape[0]):
-        ix, fx, gx = _axis(p[n, 0], w)
-        iy, fy, gy = _axis(p[n, 1], h)
-        iz, fz, gz = _axis(p[n, 2], d)
-        b = iz * sz + iy * sy + ix * sx
+        ix, fx, _ = _axis(p[n, 0], w)
+        iy, fy, _ = _axis(p[n, 1], h)
+        iz, fz, _ = _axis(p[n, 2], d)
+        b = iz * sz + iy * sy + ix
         base[n] = b
         frac[n, 0] = fx
         frac[n, 1] = fy
         frac[n, 2] = fz
-        dscale[n, 0] = gx
-        dscale[n, 1] = gy
-        dscale[n, 2] = gz
-        ax, ay, az = 1.0 - fx, 1.0 - fy, 1.0 - fz
-        w000 = ax * ay * az
-        w100 = fx * ay * az
-        w010 = ax * fy * az
-        w110 = fx * fy * az
-        w001 = ax * ay * fz
-        w101 = fx * ay * fz
-        w011 = ax * fy * fz
-        w111 = fx * fy * fz
-        for k in range(c):
-            out[n, k] = (w000 * g[b + k] + w100 * g[b + sx + k] + w010 * g[b + sy + k]
-                         + w110 * g[b + sx + sy + k] + w001 * g[b + sz + k]
-                         + w101 * g[b + sx + sz + k] + w011 * g[b + sy + sz + k]
-                         + w111 * g[b + sx + sy + sz + k])
+        w0, w1, w2, w3, w4, w5, w6, w7 = _weights(fx, fy, fz)
+        r0, r1, r2, r3 = g[b], g[b + 1], g[b + sy], g[b + 1 + sy]
+        r4, r5, r6, r7 = g[b + sz], g[b + 1 + sz], g[b + sy + sz], g[b + 1 + sy + sz]
+        o = out[n]
+        for k in range(o.shape[0]):
+            o[k] = (w0 * r0[k] + w1 * r1[k] + w2 * r2[k] + w3 * r3[k]
+                    + w4 * r4[k] + w5 * r5[k] + w6 * r6[k] + w7 * r7[k])
 
 
 @njit(fastmath=True, cache=True)
 def _fwd_jac(g, dims, p, out, base, frac, jac):
-    """Forward plus the Jacobian jac (N, C, 3) of every output w.r.t. the normalised point, from
+    """Forward plus the Jacobian jac (N, 3, C) of every output w.r.t. the normalised point, from
     the same 8 corner loads (so the point backward is a cheap contraction)."""
-    d, h, w, c = dims[0], dims[1], dims[2], dims[3]
-    sx = c
-    sy = w * c
-    sz = h * w * c
+    d, h, w = dims[0], dims[1], dims[2]
+    sy = w
+    sz = h * w
     for n in range(p.shape[0]):
         ix, fx, gx = _axis(p[n, 0], w)
         iy, fy, gy = _axis(p[n, 1], h)
         iz, fz, gz = _axis(p[n, 2], d)
-        b = iz * sz + iy * sy + ix * sx
+        b = iz * sz + iy * sy + ix
         base[n] = b
         frac[n, 0] = fx
         frac[n, 1] = fy
         frac[n, 2] = fz
         ay, az = 1.0 - fy, 1.0 - fz
-        for k in range(c):
-            v000 = g[b + k]
-            v100 = g[b + sx + k]
-            v010 = g[b + sy + k]
-            v110 = g[b + sx + sy + k]
-            v001 = g[b + sz + k]
-            v101 = g[b + sx + sz + k]
-            v011 = g[b + sy + sz + k]
-            v111 = g[b + sx + sy + sz + k]
+        r0, r1, r2, r3 = g[b], g[b + 1], g[b + sy], g[b + 1 + sy]
+        r4, r5, r6, r7 = g[b + sz], g[b + 1 + sz], g[b + sy + sz], g[b + 1 + sy + sz]
+        o = out[n]
+        jx, jy, jz = jac[n, 0], jac[n, 1], jac[n, 2]
+        for k in range(o.shape[0]):
+            v000, v100, v010, v110 = r0[k], r1[k], r2[k], r3[k]
+            v001, v101, v011, v111 = r4[k], r5[k], r6[k], r7[k]
             # interpolate along x, then y, then z
             c00 = v000 + fx * (v100 - v000)
             c10 = v010 + fx * (v110 - v010)
@@ -148,94 +147,49 @@ def _fwd_jac(g, dims, p, out, base, frac, jac):
             c11 = v011 + fx * (v111 - v011)
             c0 = c00 + fy * (c10 - c00)
             c1 = c01 + fy * (c11 - c01)
-            out[n, k] = c0 + fz * (c1 - c0)
-            jac[n, k, 2] = (c1 - c0) * gz
+            o[k] = c0 + fz * (c1 - c0)
+            jz[k] = (c1 - c0) * gz
             d0 = ay * (v100 - v000) + fy * (v110 - v010)
             d1 = ay * (v101 - v001) + fy * (v111 - v011)
-            jac[n, k, 0] = (az * d0 + fz * d1) * gx
-            jac[n, k, 1] = (az * (c10 - c00) + fz * (c11 - c01)) * gy
+            jx[k] = (az * d0 + fz * d1) * gx
+            jy[k] = (az * (c10 - c00) + fz * (c11 - c01)) * gy
 
 
 @njit(fastmath=True, cache=True)
 def _contract_jac(go, jac, gp):
-    """gp[n] = sum_k go[n, k] * jac[n, k, :]."""
+    """gp[n, a] = sum_k go[n, k] * jac[n, a, k]."""
     for n in range(go.shape[0]):
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        for k in range(go.shape[1]):
-            o = go[n, k]
-            tx += o * jac[n, k, 0]
-            ty += o * jac[n, k, 1]
-            tz += o * jac[n, k, 2]
-        gp[n, 0] = tx
-        gp[n, 1] = ty
-        gp[n, 2] = tz
-
-
-@njit(fastmath=True, cache=True)
-def _bwd_points(g, dims, go, base, frac, dscale, gp):
-    h, w, c = dims[1], dims[2], dims[3]
-    sx = c
-    sy = w * c
-    sz = h * w * c
-    for n in range(go.shape[0]):
-        b = base[n]
-        fx, fy, fz = frac[n, 0], frac[n, 1], frac[n, 2]
-        ax, ay, az = 1.0 - fx, 1.0 - fy, 1.0 - fz
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        for k in range(c):
-            v000 = g[b + k]
-            v100 = g[b + sx + k]
-            v010 = g[b + sy + k]
-            v110 = g[b + sx + sy + k]
-            v001 = g[b + sz + k]
-            v101 = g[b + sx + sz + k]
-            v011 = g[b + sy + sz + k]
-            v111 = g[b + sx + sy + sz + k]
-            o = go[n, k]
-            tx += o * (ay * az * (v100 - v000) + fy * az * (v110 - v010)
-                       + ay * fz * (v101 - v001) + fy * fz * (v111 - v011))
-            ty += o * (ax * az * (v010 - v000) + fx * az * (v110 - v100)
-                       + ax * fz * (v011 - v001) + fx * fz * (v111 - v101))
-            tz += o * (ax * ay * (v001 - v000) + fx * ay * (v101 - v100)
-                       + ax * fy * (v011 - v010) + fx * fy * (v111 - v110))
-        gp[n, 0] = tx * dscale[n, 0]
-        gp[n, 1] = ty * dscale[n, 1]
-        gp[n, 2] = tz * dscale[n, 2]
+        o = go[n]
+        for a in range(3):
+            j = jac[n, a]
+            t = 0.0
+            for k in range(o.shape[0]):
+                t += o[k] * j[k]
+            gp[n, a] = t
 
 
 @njit(fastmath=True, cache=True)
 def _bwd_grid(gg, dims, go, base, frac):
-    """Scatter-add into gg (flat), points in order (deterministic)."""
-    h, w, c = dims[1], dims[2], dims[3]
-    sx = c
-    sy = w * c
-    sz = h * w * c
+    """Scatter-add into gg (D*H*W, C) rows, points in order (deterministic)."""
+    h, w = dims[1], dims[2]
+    sy = w
+    sz = h * w
     for n in range(go.shape[0]):
         b = base[n]
-        fx, fy, fz = frac[n, 0], frac[n, 1], frac[n, 2]
-        ax, ay, az = 1.0 - fx, 1.0 - fy, 1.0 - fz
-        w000 = ax * ay * az
-        w100 = fx * ay * az
-        w010 = ax * fy * az
-        w110 = fx * fy * az
-        w001 = ax * ay * fz
-        w101 = fx * ay * fz
-        w011 = ax * fy * fz
-        w111 = fx * fy * fz
-        for k in range(c):
-            o = go[n, k]
-            gg[b + k] += w000 * o
-            gg[b + sx + k] += w100 * o
-            gg[b + sy + k] += w010 * o
-            gg[b + sx + sy + k] += w110 * o
-            gg[b + sz + k] += w001 * o
-            gg[b + sx + sz + k] += w101 * o
-            gg[b + sy + sz + k] += w011 * o
-            gg[b + sx + sy + sz + k] += w111 * o
+        w0, w1, w2, w3, w4, w5, w6, w7 = _weights(frac[n, 0], frac[n, 1], frac[n, 2])
+        r0, r1, r2, r3 = gg[b], gg[b + 1], gg[b + sy], gg[b + 1 + sy]
+        r4, r5, r6, r7 = gg[b + sz], gg[b + 1 + sz], gg[b + sy + sz], gg[b + 1 + sy + sz]
+        o = go[n]
+        for k in range(o.shape[0]):
+            ok = o[k]
+            r0[k] += w0 * ok
+            r1[k] += w1 * ok
+            r2[k] += w2 * ok
+            r3[k] += w3 * ok
+            r4[k] += w4 * ok
+            r5[k] += w5 * ok
+            r6[k] += w6 * ok
+            r7[k] += w7 * ok
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
@@ -251,42 +205,39 @@ class _NumbaTrilinear(torch.autograd.Function):
         d, h, w, c = grid.shape
         if min(d, h, w) < 2:
             raise ValueError(f"trilinear: every grid axis needs >= 2 nodes, got {tuple(grid.shape)}")
-        dtype = grid.dtype
-        g = _np(grid).reshape(-1)
-        p = _np(p_nor.to(dtype))
+        g = _np(grid).reshape(-1, c)
+        p = _np(p_nor.to(grid.dtype))
         n = p.shape[0]
         out = np.empty((n, c), dtype=g.dtype)
         base = np.empty(n, dtype=np.int64)
         frac = np.empty((n, 3), dtype=g.dtype)
-        dscale = np.empty((n, 3), dtype=g.dtype)
         dims = np.array([d, h, w, c], dtype=np.int64)
-        jac = None
-        if n and p_nor.requires_grad:
-            jac = np.empty((n, c, 3), dtype=g.dtype)
+        # the point Jacobian is made in the forward, from the same corner loads, whenever the
+        # points require grad (the backward to the points is then a contraction)
+        jac = np.empty((n, 3, c), dtype=g.dtype) if p_nor.requires_grad else None
+        if n and jac is not None:
             _fwd_jac(g, dims, p, out, base, frac, jac)
         elif n:
-            _fwd(g, dims, p, out, base, frac, dscale)
+            _fwd(g, dims, p, out, base, frac)
         ctx.save_for_backward(grid)
-        ctx.extra = (dims, base, frac, dscale, jac, p_nor.dtype)
+        ctx.extra = (dims, base, frac, jac, p_nor.dtype)
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
         (grid,) = ctx.saved_tensors
-        dims, base, frac, dscale, jac, p_dtype = ctx.extra
+        dims, base, frac, jac, p_dtype = ctx.extra
         go = _np(grad_out.to(grid.dtype))
         g_grid = g_pts = None
         n = go.shape[0]
         if ctx.needs_input_grad[0]:
-            gg = np.zeros(grid.numel(), dtype=go.dtype)
+            gg = np.zeros((grid.numel() // dims[3], dims[3]), dtype=go.dtype)
             if n:
                 _bwd_grid(gg, dims, go, base, frac)
             g_grid = torch.from_numpy(gg).view(grid.shape)
-        if ctx.needs_input_grad[1]:
+        if ctx.needs_input_grad[1]:  # then the points required grad, so jac exists
             gp = np.empty((n, 3), dtype=go.dtype)
-            if n and jac is not None:
+            if n:
                 _contract_jac(go, jac, gp)
-            elif n:
-                _bwd_points(_np(grid).reshape(-1), dims, go, base, frac, dscale, gp)
             g_pts = torch.from_numpy(gp).to(p_dtype)
         return g_grid, g_pts
