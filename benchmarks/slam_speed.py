@@ -10,8 +10,9 @@ Default sizes: Replica room0 bound, grids 0.32 / 0.16 / 0.16 m x 32 channels, NI
 real map: frame 0 is mapped at its GT pose (``--map-iters``, the CPU config synthetic/nice) and
 one full tracking iteration (200 random pixels, render, NICE loss, backward to the pose) of
 ``Tracker.rgbd_loss_fn`` is timed on frame 1, with 48 (paper) and 24 (CPU config) samples per
-ray, pruning (``rendering.prune_eps``) off and on, float32 and bf16. The random-map figures above
-cannot show pruning: a random decoder is semi-transparent everywhere.
+ray, pruning (``rendering.prune_eps``) off and on, float32 and bf16, followed by a breakdown of
+the 24-sample pruned float32 iteration (pruning pass, differentiable pass, backward, rest). The
+random-map figures above cannot show pruning: a random decoder is semi-transparent everywhere.
 """
 
 from __future__ import annotations
@@ -143,6 +144,55 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
         torch.set_num_threads(nt)
         print(f"{nt} threads")
         _time_tracker(model, cfg, ds, f1, c2w, iters)
+        _breakdown(model, cfg, ds, f1, c2w, iters)
+
+
+def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
+    """Where one iteration of the CPU config's row (24 samples, pruned, fp32) goes: the
+    gradient-free pruning pass, the differentiable pass over the kept samples, the backward and
+    the rest (sampling, compositing, loss); medians over ``iters`` iterations."""
+    import dataclasses
+
+    from evennicer.slam.tracker import Tracker
+
+    rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
+                               prune_eps=1e-4)
+    tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, torch.device("cpu"))
+    query = model.query
+    calls: list[tuple[bool, int, float]] = []
+
+    def timed_query(points, *a, **kw):
+        t = time.perf_counter()
+        out = query(points, *a, **kw)
+        calls.append((points.requires_grad, points.shape[0], time.perf_counter() - t))
+        return out
+
+    rows = []
+    model.query = timed_query
+    try:
+        with model.frozen():
+            fn = tr.rgbd_loss_fn(model, f1.rgb, f1.depth)
+            for i in range(iters + 3):
+                calls.clear()
+                t0 = time.perf_counter()
+                pose = c2w.clone().requires_grad_()
+                loss = fn(pose).loss
+                t1 = time.perf_counter()
+                loss.backward()
+                t2 = time.perf_counter()
+                prune = sum(c[2] for c in calls if not c[0])
+                diff = sum(c[2] for c in calls if c[0])
+                kept = sum(c[1] for c in calls if c[0])
+                total = sum(c[1] for c in calls if not c[0])
+                if i >= 3:
+                    rows.append((prune, diff, t2 - t1, t2 - t0, kept, total))
+    finally:
+        del model.query  # the instance attribute; the class method is back
+    m = [statistics.median(r[k] for r in rows) for k in range(6)]
+    print(f"  24-sample pruned fp32 row, medians: pruning pass {m[0] * 1e3:.1f} ms "
+          f"({m[5]:.0f} samples), differentiable pass {m[1] * 1e3:.1f} ms ({m[4]:.0f} kept), "
+          f"backward {m[2] * 1e3:.1f} ms, rest {(m[3] - m[0] - m[1] - m[2]) * 1e3:.1f} ms, "
+          f"total {m[3] * 1e3:.1f} ms", flush=True)
 
 
 def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
