@@ -3,8 +3,9 @@
 For every scene: generate it (``evennicer.data.synth.generate``, CPU size, a speed giving at
 least 5 cm between RGB-D frames), simulate its events (``evennicer events``, ESIM stream), then
 run each method from the same code and decoders and print ATE (evo, SE(3) Umeyama, no scale),
-F(n) when tracking is lost, seconds per frame, and the tracker's seconds per RGB-D frame and
-per event-only frame. Results are appended to a JSON-lines file as they come (a rerun skips
+the frame-to-frame relative pose error (evo RPE, translation cm / rotation degrees, mean over the
+runs that have it), F(n) when tracking is lost, seconds per frame, and the tracker's seconds per
+RGB-D frame and per event-only frame. Results are appended to a JSON-lines file as they come (a rerun skips
 what is done), and the markdown table is printed at the end.
 
     python benchmarks/evennicer_vs_nice.py                        # 4 scenes x all methods
@@ -70,6 +71,11 @@ ABLATIONS = {
     "abl_tf1": ("default", ["events.event_only_trans_lr_factor=1"]),
     # fewer sparse rays (cost of an event-only frame)
     "abl_px250": ("default", ["events.sparse_pixels=250"]),
+    # tracking lr 3e-3 on every frame, for both methods: 8 iterations at 1e-3 move a pose by at
+    # most ~8 mm per frame, less than the 2 cm per frame of --speed 2
+    "nice_x_lr3": ("nice_x", ["tracking.lr=0.003"]),
+    "abl_lr3": ("default", ["tracking.lr=0.003"]),
+    "abl_lr3_ev1": ("default", ["tracking.lr=0.003", "events.event_only_lr=0.001"]),
     "dense_prior": ("dense", ["events.motion_prior=0.05"]),
     "dense_ref_render": ("dense", ["events.reference=render"]),
     "dense_k9": ("dense", ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"]),
@@ -146,7 +152,7 @@ class TimedTracker:
 def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0) -> dict:
     from evennicer.config.loader import load_config
     from evennicer.data import open_dataset
-    from evennicer.eval.ate import ate
+    from evennicer.eval.ate import ate, rpe
     from evennicer.runs import RunDir
     from evennicer.slam.system import SLAM
 
@@ -180,7 +186,25 @@ def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0)
         err = np.linalg.norm(tr["est"][:, :3, 3] - tr["gt"][:, :3, 3], axis=1)
         res["unaligned_cm"] = float(100 * np.sqrt((err ** 2).mean()))
         res["max_err_cm"] = float(100 * err.max())
+        rp = rpe(tr["est"], tr["gt"], tr["timestamps"])
+        res["rpe_cm"], res["rpe_deg"] = 100 * rp["trans_rmse"], rp["rot_rmse_deg"]
     return res
+
+
+def add_rpe(rows: list[dict], root: Path) -> None:
+    """Fill ``rpe_cm`` / ``rpe_deg`` of completed rows written before the RPE was recorded, from
+    the run directory's ``traj.npz`` when it is still there."""
+    from evennicer.eval.ate import rpe
+
+    for r in rows:
+        if "rpe_cm" in r or r.get("status") != "completed":
+            continue
+        f = root / "runs" / (f"{r['scene']}_{r['method']}" + (f"_seed{r['seed']}" if r.get("seed") else "")) \
+            / "traj.npz"
+        if f.is_file():
+            z = np.load(f)
+            rp = rpe(z["est"], z["gt"], z["timestamps"])
+            r["rpe_cm"], r["rpe_deg"] = 100 * rp["trans_rmse"], rp["rot_rmse_deg"]
 
 
 def cell(rs: list[dict], multi: bool = False) -> str:
@@ -213,7 +237,8 @@ def verdict(ours: list[dict], base: list[dict]) -> str:
     return ("win" if np.mean([r["ate_cm"] for r in ours]) < np.mean(ok) else "loss") + lost
 
 
-def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
+def table(rows: list[dict], scenes: list[str], methods: list[str],
+          compare: tuple[str, str] = ("default", "nice_x")) -> str:
     by: dict = {}
     for r in rows:
         by.setdefault((r["scene"], r["method"]), []).append(r)
@@ -221,8 +246,9 @@ def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
     what = ("aligned ATE RMSE, mean ± std over the completed seeds, F(n) = a seed lost after n frames"
             if multi else "ATE RMSE aligned / unaligned (cm; F(n) = lost after n frames)")
     lines = [f"{what}, per scene (cm):", "",
-             "| method | seeds | " + " | ".join(scenes) + " | s/frame | track s: RGB-D / event-only frame |",
-             "|---|---|" + "---|" * (len(scenes) + 2)]
+             "| method | seeds | " + " | ".join(scenes)
+             + " | RPE cm / deg | s/frame | track s: RGB-D / event-only frame |",
+             "|---|---|" + "---|" * (len(scenes) + 3)]
     for m in methods:
         rs = [by.get((s, m), []) for s in scenes]
         done = [r for c in rs for r in c]
@@ -232,14 +258,17 @@ def table(rows: list[dict], scenes: list[str], methods: list[str]) -> str:
         te = [r["track_s_event"] for r in done if r.get("track_s_event")]
         trk = (f"{np.mean(tr):.2f} / {np.mean(te):.2f}" if tr and te else
                (f"{np.mean(tr):.2f} / —" if tr else "—"))
+        rp = [(r["rpe_cm"], r["rpe_deg"]) for r in done if "rpe_cm" in r]
+        rpe = f"{np.mean([a for a, _ in rp]):.2f} / {np.mean([b for _, b in rp]):.2f}" if rp else "—"
         lines.append(f"| {m} | {n_seeds} | " + " | ".join(cell(c, multi) for c in rs)
-                     + f" | {spf:.2f} | {trk} |")
-    if "default" in methods and "nice_x" in methods:
-        vs = [verdict(by.get((s, "default"), []), by.get((s, "nice_x"), [])) for s in scenes]
-        lines += ["", "default vs nice_x per scene (mean ATE): " + "; ".join(
+                     + f" | {rpe} | {spf:.2f} | {trk} |")
+    ours, base = compare
+    if ours in methods and base in methods:
+        vs = [verdict(by.get((s, ours), []), by.get((s, base), [])) for s in scenes]
+        lines += ["", f"{ours} vs {base} per scene (mean ATE): " + "; ".join(
             f"{s}: {v}" for s, v in zip(scenes, vs))]
         wins = sum(v.startswith("win") for v in vs)
-        lines.append(f"default beats nice_x on {wins} of {len(scenes)} scenes")
+        lines.append(f"{ours} beats {base} on {wins} of {len(scenes)} scenes")
     return "\n".join(lines)
 
 
@@ -258,6 +287,8 @@ def main() -> int:
     ap.add_argument("--results", type=Path, default=None, help="JSON lines (default ROOT/results.jsonl)")
     ap.add_argument("--set", action="append", default=[], help="extra config override for every run")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--compare", nargs=2, default=["default", "nice_x"], metavar=("OURS", "BASE"),
+                    help="the per-scene verdict: OURS against BASE")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 on a shared CPU)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -299,7 +330,8 @@ def main() -> int:
     names = sorted({r["scene"] for r in rows if r["scene"].endswith(tag)},
                    key=lambda s: args.scenes.index(s.split("_")[0]) if s.split("_")[0] in args.scenes else 99)
     methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
-    print(table([r for r in rows if r["scene"] in names], names, methods))
+    add_rpe(rows, args.root)
+    print(table([r for r in rows if r["scene"] in names], names, methods, tuple(args.compare)))
     print(f"\nload {os.getloadavg()}")
     return 0
 

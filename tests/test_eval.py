@@ -178,6 +178,34 @@ def test_ate_masks_nonfinite_gt_and_checks_shapes():
         ate(est[:5], gt)
 
 
+def test_rpe_counts_each_step_error_and_ignores_a_global_transform():
+    from evennicer.eval.ate import rpe
+
+    n = 12
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, 0, 3] = 0.02 * np.arange(n)  # 2 cm per frame along x
+    step = Rotation.from_euler("z", 1.0, degrees=True).as_matrix()
+    for i in range(1, n):
+        gt[i, :3, :3] = gt[i - 1, :3, :3] @ step  # 1 degree per frame
+    est = gt.copy()
+    est[:, 0, 3] = 0.01 * np.arange(n)  # half the translation of every step
+    for i in range(n):
+        est[i, :3, :3] = np.eye(3)  # no rotation at all
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.3, -0.2, 0.9]).as_matrix()
+    T[:3, 3] = [0.5, 0.1, -0.3]
+    r = rpe(T @ est, gt)
+    assert r["n"] == n - 1
+    assert r["rot_rmse_deg"] == pytest.approx(1.0, abs=1e-6)
+    # each step's error E_i = (gt_{i-1}^-1 gt_i)^-1 (est_{i-1}^-1 est_i), computed directly
+    err = [np.linalg.inv(np.linalg.inv(gt[i - 1]) @ gt[i]) @ (np.linalg.inv(est[i - 1]) @ est[i])
+           for i in range(1, n)]
+    e = np.sqrt(np.mean([np.sum(E[:3, 3] ** 2) for E in err]))
+    assert r["trans_rmse"] == pytest.approx(e, rel=1e-9)
+    assert r["trans_rmse"] > 0.009  # about the missing 1 cm per step
+    assert rpe(gt, gt)["trans_rmse"] < 1e-12
+
+
 # ---------------------------------------------------------------- mesh metrics
 
 def plane(size=2.0, z=0.0):
@@ -342,6 +370,8 @@ def test_evaluate_run_writes_metrics_report_and_plots(tmp_path, box_dataset):
     # est[0] = GT, the rest offset by 5 cm: unaligned RMSE = 5 cm * sqrt((n-1)/n)
     n = len(ds)
     assert saved["ate_unaligned_rmse_cm"] == pytest.approx(5.0 * np.sqrt((n - 1) / n), rel=1e-6)
+    # and only the first step is wrong (by the 5 cm): frame-to-frame RPE = 5 cm / sqrt(n - 1)
+    assert saved["rpe"]["trans_rmse_cm"] == pytest.approx(5.0 / np.sqrt(n - 1), rel=1e-6)
     assert saved["mesh"]["accuracy_cm"] < 3.0 and saved["mesh"]["completion_ratio_pct"] > 50
     assert saved["depth_l1"]["views"] >= 1 and saved["depth_l1"]["depth_l1_cm"] > 0
     assert saved["render"]["psnr"] == pytest.approx(20.0, abs=0.2)

@@ -3,7 +3,8 @@
 ``ate(est, gt)`` is the paper's metric (NICE-SLAM's ``eval_ate.py``: rotation + translation
 alignment on the camera centres, no scale; papers multiply by 100 for cm). The unaligned error is
 reported too, because the first estimated pose is the ground truth, so an unaligned ATE is also
-meaningful and cannot hide a global drift.
+meaningful and cannot hide a global drift. ``rpe(est, gt)`` is the frame-to-frame relative pose
+error (evo's RPE, no alignment needed): how well each step's motion is recovered.
 """
 
 from __future__ import annotations
@@ -88,3 +89,29 @@ def ate_summary(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None =
     res["errors_unaligned_cm"] = (100.0 * curves["unaligned"]["errors"]).tolist()
     res["timestamps"] = curves["aligned"]["timestamps"].tolist()
     return res
+
+
+def rpe(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None, *,
+        delta: int = 1) -> dict:
+    """Relative pose error over ``delta`` frames (evo's RPE, all pairs i, i + delta) of c2w poses
+    ``est`` (N, 4, 4) against ``gt`` (N, 4, 4): RMSE of the translation part ``trans_rmse`` (m)
+    and of the rotation angle ``rot_rmse_deg`` (degrees), and ``n`` (pairs)."""
+    from evo.core import metrics
+
+    est = np.asarray(est, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if est.shape != gt.shape or est.ndim != 3 or est.shape[1:] != (4, 4):
+        raise DataError(f"rpe: expected two (N,4,4) pose arrays, got {est.shape} and {gt.shape}")
+    keep = valid_pose_mask(gt) & valid_pose_mask(est)
+    if keep.sum() <= delta:
+        raise DataError(f"rpe: {int(keep.sum())} frames with finite poses; delta {delta} needs more")
+    ts = np.arange(len(est), dtype=np.float64) if timestamps is None else np.asarray(timestamps, float)
+    pair = (_trajectory(gt[keep], ts[keep]), _trajectory(est[keep], ts[keep]))
+    out = {}
+    for key, rel in (("trans_rmse", metrics.PoseRelation.translation_part),
+                     ("rot_rmse_deg", metrics.PoseRelation.rotation_angle_deg)):
+        m = metrics.RPE(rel, delta=delta, delta_unit=metrics.Unit.frames, all_pairs=True)
+        m.process_data(pair)
+        out[key] = float(m.get_statistic(metrics.StatisticsType.rmse))
+        out["n"] = int(len(m.error))
+    return out

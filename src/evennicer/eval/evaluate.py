@@ -19,7 +19,7 @@ from ..config import Config, EvalConfig, load_config
 from ..errors import DataError, EvennicerError, RunError
 from ..geometry import PinholeCamera
 from ..runs import atomic_write_json, atomic_write_text
-from .ate import ate, ate_summary
+from .ate import ate, ate_summary, rpe
 
 # renderer(c2w (4,4) float64, camera) -> rgb (H, W, 3) float32 in [0, 1]
 Renderer = Callable[[np.ndarray, PinholeCamera], np.ndarray]
@@ -309,6 +309,12 @@ def evaluate_run(run_dir: str | Path, ecfg: EvalConfig | None = None, *, gt: str
     res["ate"] = {k: a[k] for k in ("aligned", "unaligned", "n", "alignment")}
     res["ate_curve"] = {"timestamps": a["timestamps"], "errors_cm": a["errors_cm"],
                         "errors_unaligned_cm": a["errors_unaligned_cm"]}
+    try:
+        rp = rpe(run.est, gt_poses, run.timestamps)
+        res["rpe"] = {"trans_rmse_cm": 100 * rp["trans_rmse"], "rot_rmse_deg": rp["rot_rmse_deg"],
+                      "n": rp["n"]}
+    except DataError as e:  # fewer than 2 finite poses
+        notes.append(f"RPE skipped: {e}")
     extra: dict = {}
     if mesh:
         res["mesh"], res["depth_l1"] = _mesh_section(run, ds, ecfg, gt_mesh, notes, extra)
@@ -365,7 +371,11 @@ def report_markdown(res: dict) -> str:
     for name, d in (("SE(3)-aligned (evo Umeyama, no scale)", al), ("unaligned", un)):
         lines.append(f"| {name} | " + " | ".join(_fmt(d[f"{k}_cm"]) for k in
                                                  ("rmse", "mean", "median", "std", "min", "max")) + " |")
-    lines += ["", f"{res['ate']['n']} frames associated.", ""]
+    lines += ["", f"{res['ate']['n']} frames associated."]
+    if "rpe" in res:
+        lines.append(f"Frame-to-frame relative pose error (RMSE, evo RPE): "
+                     f"{_fmt(res['rpe']['trans_rmse_cm'])} cm, {_fmt(res['rpe']['rot_rmse_deg'])} deg.")
+    lines.append("")
     m, d = res.get("mesh", {}), res.get("depth_l1", {})
     lines += ["## Reconstruction", ""]
     if "skipped" in m:
