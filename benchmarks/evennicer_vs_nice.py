@@ -65,6 +65,9 @@ METHODS = {
 ABLATIONS = {
     "abl_prior": ("default", ["events.motion_prior=0.01"]),
     "abl_lr3x": ("default", ["events.event_only_lr=0.003"]),
+    # a third of the lr on event-only frames: Adam's steps have the lr's size however flat the
+    # event loss is, so a smaller lr means less jitter (and less reach)
+    "abl_ev03": ("default", ["events.event_only_lr=0.0003"]),
     "abl_se3": ("default", ["tracking.parametrization=se3"]),
     # translation lr on event-only frames (default 0: translation from the constant-speed guess)
     "abl_tf03": ("default", ["events.event_only_trans_lr_factor=0.3"]),
@@ -116,12 +119,15 @@ def make_scene(name: str, root: Path, frames: int, width: int, height: int, spee
 
 
 def motion(d: Path, tau: int) -> dict:
-    """Camera motion between RGB-D frames, and the fewest pixels with events in an event-loss
-    window (frames t_GT+1..t; the sparse loss draws up to half of its rays from them)."""
+    """Camera motion between RGB-D frames and per frame (mean translation and rotation angle),
+    and the fewest pixels with events in an event-loss window (frames t_GT+1..t; the sparse
+    loss draws up to half of its rays from them)."""
     from evennicer.events.io import EventImages
 
     poses = np.loadtxt(d / "traj.txt").reshape(-1, 4, 4)
     dt = np.linalg.norm(poses[tau::tau, :3, 3] - poses[:-tau:tau, :3, 3], axis=1)
+    rel = np.linalg.inv(poses[:-1]) @ poses[1:]  # frame-to-frame motion
+    deg = np.degrees(np.arccos(np.clip((np.trace(rel[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1, 1)))
     ev = EventImages(d / "events" / "event_images.h5")
     fewest, window = None, None
     for t in range(1, len(ev)):
@@ -130,7 +136,8 @@ def motion(d: Path, tau: int) -> dict:
         n = int((window > 0).sum())
         fewest = n if fewest is None else min(fewest, n)
     return {"min_cm_between_rgbd": float(100 * dt.min()), "mean_cm_between_rgbd": float(100 * dt.mean()),
-            "min_event_pixels_per_window": fewest}
+            "mean_cm_per_frame": float(100 * np.linalg.norm(rel[:, :3, 3], axis=1).mean()),
+            "mean_deg_per_frame": float(deg.mean()), "min_event_pixels_per_window": fewest}
 
 
 class TimedTracker:
