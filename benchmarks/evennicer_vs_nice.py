@@ -159,7 +159,7 @@ class TimedTracker:
 def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0) -> dict:
     from evennicer.config.loader import load_config
     from evennicer.data import open_dataset
-    from evennicer.eval.ate import ate, rpe
+    from evennicer.eval.ate import ate
     from evennicer.runs import RunDir
     from evennicer.slam.system import SLAM
 
@@ -193,25 +193,30 @@ def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0)
         err = np.linalg.norm(tr["est"][:, :3, 3] - tr["gt"][:, :3, 3], axis=1)
         res["unaligned_cm"] = float(100 * np.sqrt((err ** 2).mean()))
         res["max_err_cm"] = float(100 * err.max())
-        rp = rpe(tr["est"], tr["gt"], tr["timestamps"])
-        res["rpe_cm"], res["rpe_deg"] = 100 * rp["trans_rmse"], rp["rot_rmse_deg"]
+        res.update(rpe_fields(tr["est"], tr["gt"], tr["timestamps"]))
     return res
+
+
+def run_path(root: Path, scene: str, method: str, seed: int) -> Path:
+    return root / "runs" / (f"{scene}_{method}" + (f"_seed{seed}" if seed else ""))
+
+
+def rpe_fields(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray) -> dict:
+    """``rpe_cm`` / ``rpe_deg``: frame-to-frame RPE RMSE (evo) of a trajectory."""
+    from evennicer.eval.ate import rpe
+
+    rp = rpe(est, gt, timestamps)
+    return {"rpe_cm": 100 * rp["trans_rmse"], "rpe_deg": rp["rot_rmse_deg"]}
 
 
 def add_rpe(rows: list[dict], root: Path) -> None:
     """Fill ``rpe_cm`` / ``rpe_deg`` of completed rows written before the RPE was recorded, from
     the run directory's ``traj.npz`` when it is still there."""
-    from evennicer.eval.ate import rpe
-
     for r in rows:
-        if "rpe_cm" in r or r.get("status") != "completed":
-            continue
-        f = root / "runs" / (f"{r['scene']}_{r['method']}" + (f"_seed{r['seed']}" if r.get("seed") else "")) \
-            / "traj.npz"
-        if f.is_file():
+        f = run_path(root, r["scene"], r["method"], r.get("seed", 0)) / "traj.npz"
+        if "rpe_cm" not in r and r.get("status") == "completed" and f.is_file():
             z = np.load(f)
-            rp = rpe(z["est"], z["gt"], z["timestamps"])
-            r["rpe_cm"], r["rpe_deg"] = 100 * rp["trans_rmse"], rp["rot_rmse_deg"]
+            r.update(rpe_fields(z["est"], z["gt"], z["timestamps"]))
 
 
 def cell(rs: list[dict], multi: bool = False) -> str:
@@ -320,7 +325,7 @@ def main() -> int:
                            for r in rows):
                         continue
                     log(f"run {m} seed {seed} on {d.name}")
-                    run_dir = args.root / "runs" / (f"{d.name}_{m}" + (f"_seed{seed}" if seed else ""))
+                    run_dir = run_path(args.root, d.name, m, seed)
                     try:
                         r = run_one(m, d, run_dir, args.set, seed)
                     except Exception as e:  # noqa: BLE001 - a crash is a result too

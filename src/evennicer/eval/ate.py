@@ -107,11 +107,10 @@ def rpe(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None, *
         raise DataError(f"rpe: {int(keep.sum())} frames with finite poses; delta {delta} needs more")
     ts = np.arange(len(est), dtype=np.float64) if timestamps is None else np.asarray(timestamps, float)
     pair = (_trajectory(gt[keep], ts[keep]), _trajectory(est[keep], ts[keep]))
-    out = {}
+    out = {"n": int(keep.sum()) - delta}
     for key, rel in (("trans_rmse", metrics.PoseRelation.translation_part),
                      ("rot_rmse_deg", metrics.PoseRelation.rotation_angle_deg)):
         m = metrics.RPE(rel, delta=delta, delta_unit=metrics.Unit.frames, all_pairs=True)
         m.process_data(pair)
         out[key] = float(m.get_statistic(metrics.StatisticsType.rmse))
-        out["n"] = int(len(m.error))
     return out

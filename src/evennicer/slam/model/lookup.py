@@ -87,9 +87,9 @@ def _weights(fx, fy, fz):
             ax * ay * fz, fx * ay * fz, ax * fy * fz, fx * fy * fz)
 
 
-# The kernels index the grid as rows g (D*H*W, C) and take one row view per corner: the channel
-# loops then run over contiguous rows the compiler vectorises (a flat-index version measured 4-5x
-# slower). Corner rows of node b: b, b+1 (x), b+W (y), b+H*W (z).
+# The kernels index the grid as rows g (D*H*W, C) and take one row view per corner, so the channel
+# loops run over contiguous rows (the flat-index kernels before were 1.8-2.8x slower in
+# benchmarks/slam_speed.py, docs/benchmarks.md). Corner rows of node b: b, b+1 (x), b+W (y), b+H*W (z).
 
 
 @njit(fastmath=True, cache=True)
