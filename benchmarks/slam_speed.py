@@ -119,7 +119,8 @@ def bench_lookup(iters: int) -> None:
         print(f"lookup fwd+bwd to {what:<6} {n:>6} pts: " + " | ".join(row), flush=True)
 
 
-def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[int]) -> None:
+def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[int],
+                         bf16: list[bool]) -> None:
     import numpy as np
 
     from evennicer.config import load_config
@@ -143,7 +144,7 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
     for nt in threads:
         torch.set_num_threads(nt)
         print(f"{nt} threads")
-        _time_tracker(model, cfg, ds, f1, c2w, iters)
+        _time_tracker(model, cfg, ds, f1, c2w, iters, bf16)
         _breakdown(model, cfg, ds, f1, c2w, iters)
 
 
@@ -195,7 +196,7 @@ def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
           f"total {m[3] * 1e3:.1f} ms", flush=True)
 
 
-def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
+def _time_tracker(model, cfg, ds, f1, c2w, iters: int, bf16: list[bool]) -> None:
     import dataclasses
 
     from evennicer.slam.tracker import Tracker
@@ -204,7 +205,7 @@ def _time_tracker(model, cfg, ds, f1, c2w, iters: int) -> None:
     print(f"{'samples':>8} {'prune':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
     for ns, nsurf in ((32, 16), (16, 8)):
         for prune in (0.0, 1e-4):
-            for bf in (False, True):
+            for bf in bf16:
                 rcfg = dataclasses.replace(cfg.rendering, n_samples=ns, n_surface=nsurf, autocast_bf16=bf,
                                            prune_eps=prune)
                 tcfg = dataclasses.replace(cfg.tracking, pixels=200)
@@ -234,9 +235,10 @@ def main() -> None:
     args = ap.parse_args()
     print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
           f"{tuple(round(x, 2) for x in os.getloadavg())}")
+    bf16 = [x == "1" for x in args.bf16.split(",")]
     if args.scene:
         bench_tracker_on_map(args.scene, args.map_iters, args.iters,
-                             [int(x) for x in args.threads.split(",")])
+                             [int(x) for x in args.threads.split(",")], bf16)
         if args.only_scene:
             print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
             return
@@ -248,7 +250,7 @@ def main() -> None:
     for nt in (int(x) for x in args.threads.split(",")):
         torch.set_num_threads(nt)
         for backend in args.backends.split(","):
-            for bf in (x == "1" for x in args.bf16.split(",")):
+            for bf in bf16:
                 r = bench(backend, bf, args.iters)
                 print(f"{nt:>7} {backend:>11} {'bf16' if bf else 'fp32':>5} | {r['track_ms']:8.1f} "
                       f"{r['track_cpu_ms']:7.1f} {r['track_pts_s']:9.3g} | {r['map_ms']:7.1f} "
