@@ -13,6 +13,7 @@ from evennicer.geometry import (
     quat_to_rotmat,
     se3_exp,
     tensor_to_c2w,
+    warp_depth,
 )
 
 
@@ -102,3 +103,25 @@ def test_rays_match_projection():
     uv, z = project(cam, inv_se3(c2w), pts)
     assert np.allclose(uv[:, 0], u.numpy()) and np.allclose(uv[:, 1], v.numpy())
     assert np.allclose(z, depth.numpy())
+
+
+def test_warp_depth_plane_translation_and_occlusion():
+    """A wall at 2 m seen from 0.5 m closer reads 1.5 m everywhere (the splatting gaps of the
+    magnified view filled), from 0.5 m further 2.5 m with a border the source never saw (0);
+    the identity warp keeps the map; of two surfaces landing on one pixel the nearer wins."""
+    cam = PinholeCamera(48, 64, 50.0, 50.0, 31.5, 23.5)
+    wall = np.full((48, 64), 2.0)
+    assert np.allclose(warp_depth(cam, wall, np.eye(4), np.eye(4)), wall)
+    fwd = np.eye(4)
+    fwd[2, 3] = 0.5
+    assert np.allclose(warp_depth(cam, wall, np.eye(4), fwd), 1.5)
+    d = warp_depth(cam, wall, np.eye(4), np.linalg.inv(fwd))
+    seen = d > 0
+    assert np.allclose(d[seen], 2.5) and seen[10:38, 10:54].all() and not seen[0, 0]
+    box = wall.copy()
+    box[20:28, 28:36] = 1.0  # a near patch in front of the wall
+    side = np.eye(4)
+    side[0, 3] = 0.1  # 0.1 m to the right: the patch moves left over the wall (2.5 px more)
+    d2 = warp_depth(cam, box, np.eye(4), side)
+    assert np.isclose(d2[24, 28], 1.0) and np.isclose(d2[24, 2], 2.0)
+    assert d2.min() == 0.0 and d2.max() == 2.0

@@ -84,3 +84,29 @@ def backproject(cam: PinholeCamera, depth: np.ndarray, c2w: np.ndarray) -> np.nd
     z = depth[v, u].astype(np.float64)
     pc = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], -1)
     return pc @ c2w[:3, :3].T + c2w[:3, 3]
+
+
+def warp_depth(cam: PinholeCamera, depth: np.ndarray, src_c2w: np.ndarray, c2w: np.ndarray
+               ) -> np.ndarray:
+    """The depth map (H, W) of view ``c2w`` seen from another view's depth map (H, W) at
+    ``src_c2w`` (both 4 x 4 camera-to-world): every pixel with depth > 0 back-projected, projected
+    into the view and kept at its nearest pixel, the nearest surface winning (z-buffer). Pixels
+    no point lands on take the nearest depth among their 3 x 3 neighbours (the gaps nearest
+    splatting leaves where the view magnifies, when moving closer); 0 where there is none
+    either (disocclusions, outside the source view)."""
+    h, w = cam.height, cam.width
+    out = np.full(h * w, np.inf)
+    pts = backproject(cam, np.asarray(depth), np.asarray(src_c2w, np.float64))
+    if len(pts):
+        uv, z = project(cam, np.linalg.inv(np.asarray(c2w, np.float64)), pts)
+        iu = np.rint(uv[:, 0])
+        iv = np.rint(uv[:, 1])
+        ok = (z > 1e-6) & (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+        np.minimum.at(out, (iv[ok] * w + iu[ok]).astype(np.int64), z[ok])
+    out = out.reshape(h, w)
+    pad = np.pad(out, 1, constant_values=np.inf)
+    near = np.min([pad[i:i + h, j:j + w] for i in range(3) for j in range(3)], axis=0)
+    out = np.where(np.isfinite(out), out, near)
+    out[~np.isfinite(out)] = 0.0
+    return out
+
