@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from evennicer.config.schema import DecodersConfig, GridConfig, RenderingConfig
 from evennicer.geometry import PinholeCamera, camera_rays, se3_exp
@@ -234,3 +235,44 @@ def test_pruned_rendering_matches_the_full_one(eps):
     torch.testing.assert_close(pr.rgb, full.rgb, atol=50 * eps, rtol=0)
     assert g_full.abs().sum() > 0
     assert float((g_pr - g_full).abs().max()) < 0.02 * float(g_full.abs().max())
+
+
+def test_reused_pruning_pass_same_rays():
+    """``render_rays(..., pruned=out.pruned)``: the same rays at the same pose give the fresh
+    pruned render and pose gradient exactly, with one query instead of two; after a 0.2 degree
+    turn the reused pass stays within 2 % of the fresh one."""
+    m = _plane_model("numba", torch.float32, slope=4.0).freeze()
+    cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
+    g = torch.Generator().manual_seed(1)
+    u = torch.randint(0, 16, (40,), generator=g).float()
+    v = torch.randint(0, 12, (40,), generator=g).float()
+    depth = torch.rand(40, generator=g) * 0.2 + 1.1
+    cfg = RenderingConfig(n_samples=16, n_surface=8)
+    calls = []
+    query = m.query
+    m.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
+    base = torch.eye(4)
+    base[:3, 3] = torch.tensor([0.1, -0.2, -0.9])
+    turn = torch.eye(4)
+    turn[:3, :3] = torch.as_tensor(Rotation.from_rotvec([0.0, np.radians(0.2), 0.0]).as_matrix(),
+                                   dtype=torch.float32)
+
+    def render(c2w, pruned=None):
+        calls.clear()
+        c2w = c2w.clone().requires_grad_()
+        o, d = camera_rays(cam, c2w, u, v)
+        out = render_rays(m, o, d, depth, cfg, prune=1e-4, pruned=pruned)
+        loss = (out.depth - depth).abs().sum() + out.rgb.sum()
+        (gr,) = torch.autograd.grad(loss, c2w)
+        return out, gr, list(calls)
+
+    fresh, g_fresh, c_fresh = render(base)
+    again, g_again, c_again = render(base, fresh.pruned)
+    assert len(c_fresh) == 2 and c_again == c_fresh[1:]
+    torch.testing.assert_close(again.depth, fresh.depth, rtol=0, atol=0)
+    torch.testing.assert_close(g_again, g_fresh, rtol=0, atol=0)
+    new, g_new, _ = render(base @ turn)
+    old, g_old, _ = render(base @ turn, fresh.pruned)
+    scale = float(new.depth.detach().abs().max())
+    torch.testing.assert_close(old.depth, new.depth, atol=0.02 * scale, rtol=0)
+    assert float((g_old - g_new).abs().max()) < 0.02 * float(g_new.abs().max())

@@ -24,7 +24,8 @@ ZERO_DEPTH_LO = 0.001  # m, surface samples of d = 0 rays span [0.001, max d]
 @dataclass
 class RenderOut:
     """depth (N,), rgb (N, 3), depth_var (N,); per sample (None for full images): weights (N, S),
-    z (N, S), raw (N, S) occupancy logits (alpha = sigmoid(10 raw))."""
+    z (N, S), raw (N, S) occupancy logits (alpha = sigmoid(10 raw)); ``pruned``: the pruning
+    pass's result when there was one (for ``render_rays(..., pruned=...)``)."""
 
     depth: torch.Tensor
     rgb: torch.Tensor
@@ -32,6 +33,16 @@ class RenderOut:
     weights: torch.Tensor | None = None
     z: torch.Tensor | None = None
     raw: torch.Tensor | None = None
+    pruned: Pruned | None = None
+
+
+@dataclass
+class Pruned:
+    """A pruning pass of ``render_rays``: idx (K,) the kept samples (flat indices into N x S) and
+    raw0 (N * S,) the gradient-free occupancy of every sample."""
+
+    idx: torch.Tensor
+    raw0: torch.Tensor
 
 
 def ray_box_exit(rays_o: torch.Tensor, rays_d: torch.Tensor, bound: torch.Tensor,
@@ -111,7 +122,8 @@ def composite(raw: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor) -> RenderOu
 def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.Tensor | None,
                 cfg: RenderingConfig, stage: str = "color", grids: dict | None = None,
                 depth_max: float | torch.Tensor | None = None,
-                generator: torch.Generator | None = None, prune: float = 0.0) -> RenderOut:
+                generator: torch.Generator | None = None, prune: float = 0.0,
+                pruned: Pruned | None = None) -> RenderOut:
     """Render rays o (N, 3), d (N, 3) with the scene ``model`` (``query(points, stage)``).
 
     depth (N,) metres or None (no surface samples). The samples z are pose-independent (computed
@@ -122,7 +134,10 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     T > prune and either alpha (1 - alpha) > prune (the occupancy still responds to the point) or
     weight > prune. The other samples keep their no-grad occupancy and zero colour; their
     contribution to the outputs and gradients is below ``prune`` (see :func:`prune_mask`).
-    Returns depth (N,), rgb (N, 3), depth_var (N,), weights (N, S), raw (N, S).
+    ``pruned`` (with ``prune`` > 0): an earlier pruning pass of the same rays' samples (its
+    ``RenderOut.pruned``), used instead of a new one: the kept set and the other samples'
+    occupancy come from the pose it ran at (exact there, an approximation at poses near it).
+    Returns depth (N,), rgb (N, 3), depth_var (N,), weights (N, S), raw (N, S), pruned.
     """
     with torch.no_grad():
         far_bb = ray_box_exit(rays_o.detach(), rays_d.detach(), model.bound)
@@ -133,14 +148,19 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     if prune <= 0 or not flat.requires_grad or stage == "coarse":
         raw, rgb = model.query(flat, stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
         return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
-    with torch.no_grad():
-        geo = "fine" if stage == "color" else stage
-        raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
-        idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
+    if pruned is None or pruned.raw0.shape[0] != n * s:
+        with torch.no_grad():
+            geo = "fine" if stage == "color" else stage
+            raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
+            idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
+        pruned = Pruned(idx, raw0)
+    idx = pruned.idx
     raw_k, rgb_k = model.query(flat[idx], stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
-    raw = raw0.index_put((idx,), raw_k)
+    raw = pruned.raw0.index_put((idx,), raw_k)
     rgb = flat.new_zeros(n * s, 3).index_put((idx,), rgb_k)
-    return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+    out = composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+    out.pruned = pruned
+    return out
 
 
 def prune_mask(raw: torch.Tensor, eps: float) -> torch.Tensor:
