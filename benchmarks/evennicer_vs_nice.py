@@ -21,7 +21,8 @@ Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
   nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
   nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ... (§7.5 a)
   default   EvenNICER, our default mode (sparse log-intensity loss, map-rendered reference,
-            rotation only on event-only frames)
+            rotation only on event-only frames, samples placed by the last RGB-D depth warped
+            to the guess, the pruning pass of every 4th iteration reused by the next three)
   paper     EvenNICER, the paper's equations (dense)
   faithful  EvenNICER, the authors' code (GT-depth leak, uint8 target, NEAREST, ...)
   dense     EvenNICER, default mode with the dense loss (paper + coarse-to-fine kernels)
@@ -72,6 +73,15 @@ ABLATIONS = {
     # translation lr on event-only frames (default 0: translation from the constant-speed guess)
     "abl_tf03": ("default", ["events.event_only_trans_lr_factor=0.3"]),
     "abl_tf1": ("default", ["events.event_only_trans_lr_factor=1"]),
+    # where the event-render samples go on event-only frames, and how often the renderer's
+    # pruning pass runs (explicit keys, so the rows keep their meaning whatever the preset):
+    # the previous default (two gradient-free depth renders at the guess, pruning every
+    # iteration), the last RGB-D frame's depth warped to the guess, and the warp with the pruning
+    # pass of every 2nd / 4th iteration reused by the next ones (abl_warp_pr4 = today's default)
+    "abl_depth_initial": ("default", ["events.render_depth=initial", "events.prune_refresh=1"]),
+    "abl_warp": ("default", ["events.render_depth=warp", "events.prune_refresh=1"]),
+    "abl_warp_pr2": ("default", ["events.render_depth=warp", "events.prune_refresh=2"]),
+    "abl_warp_pr4": ("default", ["events.render_depth=warp", "events.prune_refresh=4"]),
     # fewer sparse rays (cost of an event-only frame)
     "abl_px250": ("default", ["events.sparse_pixels=250"]),
     # tracking lr 3e-3 on every frame, for both methods: 8 iterations at 1e-3 move a pose by at

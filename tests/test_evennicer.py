@@ -167,8 +167,11 @@ def _value(term, T) -> float:
 
 @pytest.mark.parametrize("kw", [dict(mode="default", loss="dense", reference="gt"), dict(mode="paper"),
                                 dict(mode="default", reference="gt", sparse_pixels=1500),
-                                dict(mode="default", sparse_pixels=1500)],
-                         ids=["default-dense", "paper-dense", "sparse-gtref", "default-sparse-rendered-ref"])
+                                dict(mode="default", sparse_pixels=1500),
+                                dict(mode="default", sparse_pixels=1500, render_depth="initial",
+                                     prune_refresh=1)],
+                         ids=["default-dense", "paper-dense", "sparse-gtref", "default-sparse-rendered-ref",
+                              "default-sparse-depth-rendered-at-guess"])
 def test_event_loss_lowest_at_true_pose(world, kw):
     _, ds = world
     term = _term(world, **kw)
@@ -226,6 +229,53 @@ def test_sparse_one_step_moves_toward_true_pose(world, reference):
         assert after < before, (kind, before, after)
 
 
+def test_warped_depth_places_event_samples_at_the_hidden_depth(world):
+    """render_depth 'warp' on an event-only frame: the reference frame's depth warped to the
+    guess (here the true pose) gives each sparse ray the hidden GT depth of frame T_TEST, except
+    the rays no reference pixel lands on (depth 0: uniform samples); the strict dataset proves
+    that the hidden frame is never read."""
+    _, ds = world
+    term = _term(world, mode="default", sparse_pixels=1500)
+    assert term.s.render_depth == "warp"
+    u, v = term._su.long().numpy(), term._sv.long().numpy()
+    d = term.sparse_depth.numpy()
+    gt = ds.depth[T_TEST][v, u]
+    seen = d > 0
+    assert seen.mean() > 0.9
+    assert np.median(np.abs(d[seen] - gt[seen])) < 0.01
+    assert (np.abs(d[seen] - gt[seen]) < 0.05).mean() > 0.9
+    dense = _term(world, mode="default", loss="dense")
+    low = el.nearest_pixel_values(ds.depth[T_TEST], CAM, dense.h, dense.w)
+    ok = dense.depth_low.numpy() > 0
+    assert ok.mean() > 0.9 and np.median(np.abs(dense.depth_low.numpy()[ok] - low[ok])) < 0.01
+
+
+def test_sparse_loss_reuses_the_pruning_pass_between_refreshes(world):
+    """prune_refresh 4 (the default): iteration 0 runs the renderer's pruning pass (two queries),
+    iterations 1-3 reuse it (one query) with the same value at the same pose, iteration 4 runs a
+    new one; a gradient-free evaluation queries every sample once."""
+    model, ds = world
+    term = _term(world, mode="default", sparse_pixels=1500)
+    assert term.s.prune_refresh == 4
+    calls = []
+    query = model.query
+    model.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
+    try:
+        P = torch.as_tensor(ds.poses[T_TEST], dtype=torch.float32).requires_grad_()
+        vals, counts = [], []
+        for it in range(5):
+            calls.clear()
+            vals.append(float(term.loss(P, it).detach()))
+            counts.append(len(calls))
+        calls.clear()
+        with torch.no_grad():
+            term.loss(P.detach(), 8)
+    finally:
+        del model.query
+    assert counts == [2, 1, 1, 1, 2] and len(calls) == 1
+    assert all(v == vals[0] for v in vals)
+
+
 def test_schedule_no_rgbd_read_on_event_only_frames(world):
     """Honest modes never touch the RGB-D of a non-τ frame: SparseRGBD(strict=True) raises
     on any such read, and the default-mode term runs frames 1..8 without it."""
@@ -236,7 +286,7 @@ def test_schedule_no_rgbd_read_on_event_only_frames(world):
     assert _term(world, mode="default").active  # the sparse loss
     term = _term(world, mode="default", loss="dense")
     assert term.active
-    assert term.depth_low is not None  # placed from the depth rendered at the guess
+    assert term.depth_low is not None  # placed from the reference depth warped to the guess
     # the faithful mode's GT-depth leak reads the hidden frame through the inner dataset only
     f = _term(world, mode="faithful")
     assert f.active and f.depth_low is not None

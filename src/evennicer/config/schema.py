@@ -222,9 +222,14 @@ class EventsConfig:
                           "constant-speed guess); null = mode's (faithful/paper: 1)")
     motion_prior: float | None = opt(None, lo=0.0,
                                      doc="weight of a constant-velocity prior (per cm / degree)")
-    render_depth: str | None = opt(None, choices=("gt", "initial", "uniform"),
+    prune_refresh: int | None = opt(None, lo=1,
+                                    doc="sparse loss: the renderer's pruning pass runs on every "
+                                        "k-th iteration of a frame and the others reuse it "
+                                        "(1 = every iteration, exact); null = mode's")
+    render_depth: str | None = opt(None, choices=("gt", "initial", "warp", "uniform"),
                                    doc="event-render samples on event-only frames: gt = the "
-                                       "original's leak, initial = depth rendered at the guess")
+                                       "original's leak, initial = depth rendered at the guess, "
+                                       "warp = the last RGB-D frame's depth warped to the guess")
 
 
 @dataclass

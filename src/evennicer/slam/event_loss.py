@@ -30,7 +30,10 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
   map at the reference frame's estimated pose, so that the map's own appearance error cancels
   between reference and current render instead of reading as events; on event-only frames only
   the rotation is optimised (``event_only_trans_lr_factor: 0``, the translation kept at the
-  constant-speed guess; the RGB-D frames correct it). With ``loss: dense`` it is
+  constant-speed guess; the RGB-D frames correct it), the render's surface samples are placed
+  around the last RGB-D frame's depth warped to the guess (``render_depth: warp``,
+  ``geometry.warp_depth``) and the renderer's pruning pass runs on every 4th iteration only
+  (``prune_refresh: 4``). With ``loss: dense`` it is
   ``paper`` plus coarse-to-fine kernels (the paper's future work). Both measured by
   ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md).
 
@@ -68,7 +71,7 @@ import numpy as np
 import torch
 
 from ..config import EventsConfig, RenderingConfig
-from ..geometry import PinholeCamera, camera_rays
+from ..geometry import PinholeCamera, camera_rays, warp_depth
 
 # ------------------------------------------------------------------------ modes and settings
 
@@ -79,12 +82,12 @@ MODE_PRESETS: dict[str, dict] = {
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
                      event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                     motion_prior=0.0),
+                     motion_prior=0.0, prune_refresh=1),
     "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                  motion_prior=0.0),
+                  motion_prior=0.0, prune_refresh=1),
     # default = the sparse log-intensity loss against the map's own image at the reference pose:
     # on 4 synthetic scenes at tau 5 (benchmarks/evennicer_vs_nice.py, docs/benchmarks.md) it had
     # a lower aligned ATE than the dense loss of the paper + coarse-to-fine kernels [15, 9, 5] (the
@@ -92,12 +95,19 @@ MODE_PRESETS: dict[str, dict] = {
     # event-only frames it optimises the rotation only (event_only_trans_lr_factor 0): the
     # translation stays at the constant-speed guess, which the same benchmark measured better, on
     # the 4 scenes it was chosen on, than letting the weakly constrained photometric loss move it
-    # (abl_tf1 / abl_tf03 rows).
+    # (abl_tf1 / abl_tf03 rows). The event render's surface samples sit around the last RGB-D
+    # frame's depth warped to the guess (render_depth warp) instead of the depth of two renders
+    # at the guess, and the renderer's pruning pass runs on every 4th iteration of a frame only
+    # (prune_refresh 4; the rays are fixed per frame): with both, an event-only frame cost 1.9x /
+    # 2.2x a NICE-SLAM RGB-D frame on room0 / office0 (the previous default 3.2x / 2.7x in the
+    # same run), the mean ATE over eight presets x five seeds stayed level (6.35 against 6.45 cm)
+    # and was lower than NICE-SLAM's on all eight (abl_depth_initial / abl_warp / abl_warp_pr2 /
+    # abl_warp_pr4 rows).
     "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
-                    render_depth="initial", event_only_iters=None, event_only_lr=None,
-                    event_only_trans_lr_factor=0.0, motion_prior=0.0),
+                    render_depth="warp", event_only_iters=None, event_only_lr=None,
+                    event_only_trans_lr_factor=0.0, motion_prior=0.0, prune_refresh=4),
 }
 
 
@@ -127,6 +137,7 @@ class EventSettings:
     contrast: float
     sparse_pixels: int
     sparse_event_fraction: float
+    prune_refresh: int
 
 
 def resolve_settings(cfg: EventsConfig) -> EventSettings:
@@ -365,6 +376,7 @@ class EventTerm:
         self.last_event_loss = float("nan")
         self._ref_scale: float | None = None
         self.init_t: torch.Tensor | None = None
+        self._pruned: list | None = None  # the sparse rays' last pruning pass (prune_refresh)
 
     # -- protocol ------------------------------------------------------------
     def iterations(self, rgbd: bool, default_iters: int) -> int:
@@ -419,7 +431,7 @@ class EventTerm:
         if not self.active:
             return c2w.new_zeros(()) + 0.0 * c2w.sum()
         if self.s.loss == "sparse":
-            opt, sel = self._sparse_loss(c2w)
+            opt, sel = self._sparse_loss(c2w, iteration)
         else:
             opt, sel = self._dense_loss(c2w, iteration)
         self.last_event_loss = float(sel.detach())
@@ -476,35 +488,47 @@ class EventTerm:
         self.window = w
 
     def _render_depth_source(self, frame, rgbd: bool) -> np.ndarray | None | str:
-        """Full-res GT depth (H, W), ``"initial"`` or None (uniform samples only)."""
+        """Full-res depth (H, W) (the frame's own on RGB-D frames; on event-only frames the
+        hidden GT (``gt``) or the reference frame's depth warped to the initial guess
+        (``warp``)), ``"initial"`` or None (uniform samples only). ``warp`` falls back to
+        ``initial`` while the reference has no depth or pose (the first frames of a resume)."""
         if rgbd and frame.depth is not None:
             return frame.depth
         if self.s.render_depth == "gt":  # the original's leak: the hidden GT depth
             inner = getattr(self.dataset, "dataset", self.dataset)
             return inner[int(frame.index)].depth
+        if self.s.render_depth == "warp":
+            ref_d, ref_c2w = self.window.ref_depth, self.window.ref_c2w
+            if ref_d is not None and ref_c2w is not None:
+                return warp_depth(self.camera, ref_d, ref_c2w, self.init_t.double().cpu().numpy())
+            return "initial"
         if self.s.render_depth == "initial":
             return "initial"
         return None
 
     # -- rendering ---------------------------------------------------------------
     def _render(self, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
-                depth: torch.Tensor | None):
+                depth: torch.Tensor | None, pruned: list | None = None):
+        """rgb (N, 3), depth (N,) of the rays through pixels (u, v) (N,), in chunks of
+        ``ray_batch``, and ``pruned``: each chunk's pruning pass (``render.Pruned``, None
+        without one), which a later call on the same rays may pass back to reuse."""
         from .render import render_rays
 
         o, d = camera_rays(self.camera, c2w, u, v)
         n = o.shape[0]
         b = max(1, int(self.render_cfg.ray_batch))
-        if n <= b:
-            return render_rays(self.model, o, d, depth, self.render_cfg, stage="color",
-                               prune=self.render_cfg.prune_eps)
-        rgbs, depths = [], []
-        for i in range(0, n, b):
+        rgbs, depths, kept = [], [], []
+        for j, i in enumerate(range(0, n, b)):
             out = render_rays(self.model, o[i:i + b], d[i:i + b],
                               None if depth is None else depth[i:i + b], self.render_cfg,
-                              stage="color", prune=self.render_cfg.prune_eps)
+                              stage="color", prune=self.render_cfg.prune_eps,
+                              pruned=None if pruned is None else pruned[j])
             rgbs.append(out.rgb)
             depths.append(out.depth)
-        return _Out(torch.cat(rgbs), torch.cat(depths))
+            kept.append(out.pruned)
+        if len(rgbs) == 1:
+            return _Out(rgbs[0], depths[0], kept)
+        return _Out(torch.cat(rgbs), torch.cat(depths), kept)
 
     def _ray_depth(self, src, u: torch.Tensor, v: torch.Tensor, c2w: torch.Tensor
                    ) -> torch.Tensor | None:
@@ -619,11 +643,19 @@ class EventTerm:
                                   device=self.device)
         ev = torch.as_tensor(acc[:, vi, ui], device=self.device)
         self.sparse_target = log_intensity_target(log_gray_rgb(ref), ev, s.contrast)
+        self._pruned = None
         self.sparse_depth = self._ray_depth(depth_src, self._su, self._sv, self.init_t)
 
-    def _sparse_loss(self, c2w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _sparse_loss(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The sparse loss at pose c2w. The rays and their samples are fixed for the frame, so
+        with ``prune_refresh`` k > 1 the pruning pass of iteration i (a multiple of k) serves
+        iterations i+1..i+k-1 too (see ``render.render_rays``)."""
         s = self.s
-        out = self._render(c2w, self._su, self._sv, self.sparse_depth)
+        k = s.prune_refresh
+        reuse = self._pruned if k > 1 and iteration % k != 0 else None
+        out = self._render(c2w, self._su, self._sv, self.sparse_depth, pruned=reuse)
+        if reuse is None and all(p is not None for p in out.pruned):
+            self._pruned = out.pruned
         r = (log_gray_rgb(out.rgb) - self.sparse_target) / s.contrast
         val = s.weight * (r * r).sum()
         return val, val
@@ -633,6 +665,7 @@ class EventTerm:
 class _Out:
     rgb: torch.Tensor
     depth: torch.Tensor
+    pruned: list
 
 
 def build_terms(cfg, model, dataset, device: torch.device) -> list:
