@@ -204,20 +204,26 @@ def test_render_image_accepts_numpy_pose_and_lowres_depth():
         render_image(m, cam, c2w, RenderingConfig(), depth=np.ones((5, 5), np.float32), scale=0.5)
 
 
-@pytest.mark.parametrize("eps", [1e-4, 1e-3])
-def test_pruned_rendering_matches_the_full_one(eps):
-    """The tracker's pruned pass (differentiable query only where a gradient can come from) gives
-    the full render's outputs and pose gradient, while querying far fewer samples."""
+def _pruning_case():
+    """A frozen tilted-plane model whose ``query`` logs the size of each call in ``calls``, a
+    small camera, 40 rays (pixels u, v with depths) and 16 + 8 samples."""
     m = _plane_model("numba", torch.float32, slope=4.0).freeze()
     cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
     g = torch.Generator().manual_seed(1)
     u = torch.randint(0, 16, (40,), generator=g).float()
     v = torch.randint(0, 12, (40,), generator=g).float()
     depth = torch.rand(40, generator=g) * 0.2 + 1.1
-    cfg = RenderingConfig(n_samples=16, n_surface=8)
     calls = []
     query = m.query
     m.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
+    return m, cam, u, v, depth, RenderingConfig(n_samples=16, n_surface=8), calls
+
+
+@pytest.mark.parametrize("eps", [1e-4, 1e-3])
+def test_pruned_rendering_matches_the_full_one(eps):
+    """The tracker's pruned pass (differentiable query only where a gradient can come from) gives
+    the full render's outputs and pose gradient, while querying far fewer samples."""
+    m, cam, u, v, depth, cfg, calls = _pruning_case()
     res = []
     for prune in (0.0, eps):
         calls.clear()
@@ -241,16 +247,7 @@ def test_reused_pruning_pass_same_rays():
     """``render_rays(..., pruned=out.pruned)``: the same rays at the same pose give the fresh
     pruned render and pose gradient exactly, with one query instead of two; after a 0.2 degree
     turn the reused pass stays within 2 % of the fresh one."""
-    m = _plane_model("numba", torch.float32, slope=4.0).freeze()
-    cam = PinholeCamera(12, 16, 40.0, 40.0, 7.5, 5.5)
-    g = torch.Generator().manual_seed(1)
-    u = torch.randint(0, 16, (40,), generator=g).float()
-    v = torch.randint(0, 12, (40,), generator=g).float()
-    depth = torch.rand(40, generator=g) * 0.2 + 1.1
-    cfg = RenderingConfig(n_samples=16, n_surface=8)
-    calls = []
-    query = m.query
-    m.query = lambda p, *a, **k: (calls.append(len(p)), query(p, *a, **k))[1]
+    m, cam, u, v, depth, cfg, calls = _pruning_case()
     base = torch.eye(4)
     base[:3, 3] = torch.tensor([0.1, -0.2, -0.9])
     turn = torch.eye(4)
