@@ -273,3 +273,6 @@ def test_reused_pruning_pass_same_rays():
     scale = float(new.depth.detach().abs().max())
     torch.testing.assert_close(old.depth, new.depth, atol=0.02 * scale, rtol=0)
     assert float((g_old - g_new).abs().max()) < 0.02 * float(g_new.abs().max())
+    o, d = camera_rays(cam, base.clone().requires_grad_(), u[:10], v[:10])
+    with pytest.raises(ValueError, match="pruned"):  # a pass of other rays is refused
+        render_rays(m, o, d, depth[:10], cfg, prune=1e-4, pruned=fresh.pruned)

@@ -526,8 +526,6 @@ class EventTerm:
             rgbs.append(out.rgb)
             depths.append(out.depth)
             kept.append(out.pruned)
-        if len(rgbs) == 1:
-            return _Out(rgbs[0], depths[0], kept)
         return _Out(torch.cat(rgbs), torch.cat(depths), kept)
 
     def _ray_depth(self, src, u: torch.Tensor, v: torch.Tensor, c2w: torch.Tensor

@@ -148,7 +148,9 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     if prune <= 0 or not flat.requires_grad or stage == "coarse":
         raw, rgb = model.query(flat, stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
         return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
-    if pruned is None or pruned.raw0.shape[0] != n * s:
+    if pruned is not None and pruned.raw0.shape[0] != n * s:
+        raise ValueError(f"pruned: a pass of {pruned.raw0.shape[0]} samples, these rays have {n * s}")
+    if pruned is None:
         with torch.no_grad():
             geo = "fine" if stage == "color" else stage
             raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
