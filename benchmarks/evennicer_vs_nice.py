@@ -269,8 +269,8 @@ def table(rows: list[dict], scenes: list[str], methods: list[str],
             if multi else "ATE RMSE aligned / unaligned (cm; F(n) = lost after n frames)")
     lines = [f"{what}, per scene (cm):", "",
              "| method | seeds | " + " | ".join(scenes)
-             + " | RPE cm / deg | s/frame | track s: RGB-D / event-only frame |",
-             "|---|---|" + "---|" * (len(scenes) + 3)]
+             + " | all runs: mean / median | RPE cm / deg | s/frame | track s: RGB-D / event-only frame |",
+             "|---|---|" + "---|" * (len(scenes) + 4)]
     for m in methods:
         rs = [by.get((s, m), []) for s in scenes]
         done = [r for c in rs for r in c]
@@ -282,8 +282,10 @@ def table(rows: list[dict], scenes: list[str], methods: list[str],
                (f"{np.mean(tr):.2f} / —" if tr else "—"))
         rp = [(r["rpe_cm"], r["rpe_deg"]) for r in done if "rpe_cm" in r]
         rpe = f"{np.mean([a for a, _ in rp]):.2f} / {np.mean([b for _, b in rp]):.2f}" if rp else "—"
+        ates = [r["ate_cm"] for r in done if r["status"] == "completed"]
+        pooled = f"{np.mean(ates):.2f} / {np.median(ates):.2f}" if ates else "—"
         lines.append(f"| {m} | {n_seeds} | " + " | ".join(cell(c, multi) for c in rs)
-                     + f" | {rpe} | {spf:.2f} | {trk} |")
+                     + f" | {pooled} | {rpe} | {spf:.2f} | {trk} |")
     ours, base = compare
     if ours in methods and base in methods:
         vs = [verdict(by.get((s, ours), []), by.get((s, base), [])) for s in scenes]
