@@ -10,6 +10,8 @@ against the concatenated weights (mathematically identical; fewer small kernels)
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -99,28 +101,63 @@ class MLP(nn.Module):
         into the relu output by one ``addmm`` per part, and its bias ``fc_c[i].bias`` is carried
         into the next layer's bias (W (h + b_c) + b = W h + (W b_c + b)); the skip layer's
         ``[gamma(p), h]`` is never concatenated. No separate (N, hidden) additions, no strided
-        views of one wide matmul (``benchmarks/mlp_fusion_ab.py``)."""
+        views of one wide matmul (``benchmarks/mlp_fusion_ab.py``). The relu runs in place on
+        the matmul's output (whose backward does not need it); without autograd (the tracker's
+        pruning pass) the accumulations run in place too, which skips a copy of (N, hidden) per
+        term and gives the same bits. The weights come from :meth:`plan`."""
         e = self.embedder(p) if emb is None else emb
         parts = c if isinstance(c, tuple) else (c,)
-        k = e.shape[-1]
+        widths = tuple(part.shape[-1] for part in parts)
+        plan = self._plan.get(widths) if self._plan is not None else None
+        if plan is None:
+            plan = self.plan(widths)
+            if self._plan is not None:
+                self._plan[widths] = plan
+        inplace = not torch.is_grad_enabled() and not torch.is_autocast_enabled(e.device.type)
+        acc = torch.Tensor.addmm_ if inplace else torch.addmm  # addmm_ has no autocast
         h = e
+        for bias, wt, wet, wcts in plan[:-1]:
+            h = torch.addmm(bias, h, wt)
+            if wet is not None:  # the skip layer: layer([e, h])
+                h = acc(h, e, wet)
+            h = h.relu_()
+            for part, wct in zip(parts, wcts):
+                h = acc(h, part, wct)
+        bias, wt = plan[-1]
+        return torch.addmm(bias, h, wt)
+
+    _plan: dict | None = None
+
+    def plan(self, widths: tuple[int, ...]) -> list:
+        """The fused weights for feature parts of ``widths``: per block (folded bias (hidden,),
+        W_h^T, W_e^T of the skip layer or None, [W_c^T per part]), then (bias, W_out^T). Views
+        and small products of the parameters, made on every call unless :meth:`cached`."""
+        k = self.embedder.out_dim
+        out: list = []
         carry = None  # fc_c bias of the previous block, folded into the next bias
         for i, layer in enumerate(self.pts_linears):
             w, b = layer.weight, layer.bias
-            if i - 1 in SKIPS:  # layer([e, h])
-                wh = w[:, k:]
-                h = torch.addmm(torch.addmm(b + wh @ carry, h, wh.t()), e, w[:, :k].t())
-            else:
-                h = torch.addmm(b if carry is None else b + w @ carry, h, w.t())
-            h = F.relu(h)
-            wc, a = self.fc_c[i].weight, 0
-            for part in parts:
-                n = part.shape[-1]
-                h = torch.addmm(h, part, wc[:, a:a + n].t())
+            wh = w[:, k:] if i - 1 in SKIPS else w
+            bias = b if carry is None else b + wh @ carry
+            wc, a, wcts = self.fc_c[i].weight, 0, []
+            for n in widths:
+                wcts.append(wc[:, a:a + n].t())
                 a += n
+            out.append((bias, wh.t(), w[:, :k].t() if i - 1 in SKIPS else None, wcts))
             carry = self.fc_c[i].bias
-        out = self.output_linear
-        return torch.addmm(out.bias + out.weight @ carry, h, out.weight.t())
+        o = self.output_linear
+        out.append((o.bias + o.weight @ carry, o.weight.t()))
+        return out
+
+    @contextlib.contextmanager
+    def cached(self) -> Iterator[MLP]:
+        """Context: :meth:`plan` is made once per feature layout and reused (for a frozen map,
+        whose weights do not change inside; ``SceneModel.frozen`` enters it)."""
+        self._plan = {}
+        try:
+            yield self
+        finally:
+            self._plan = None
 
 
 class MLPNoXYZ(nn.Module):
