@@ -10,9 +10,11 @@ Default sizes: Replica room0 bound, grids 0.32 / 0.16 / 0.16 m x 32 channels, NI
 real map: frame 0 is mapped at its GT pose (``--map-iters``, the CPU config synthetic/nice) and
 one full tracking iteration (200 random pixels, render, NICE loss, backward to the pose) of
 ``Tracker.rgbd_loss_fn`` is timed on frame 1, with 48 (paper) and 24 (CPU config) samples per
-ray, pruning (``rendering.prune_eps``) off and on, float32 and bf16, followed by a breakdown of
-the 24-sample pruned float32 iteration (pruning pass, differentiable pass, backward, rest). The
-random-map figures above cannot show pruning: a random decoder is semi-transparent everywhere.
+ray, pruning (``rendering.prune_eps``) off, on, and on with its pass screened by the middle
+occupancy (``rendering.prune_screen``), float32 and bf16, followed by a breakdown of the
+24-sample pruned float32 iteration (pruning pass, differentiable pass, backward, rest) and an
+alternating A/B of the screen with what it skipped. The random-map figures above cannot show
+pruning: a random decoder is semi-transparent everywhere.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from evennicer.slam.model import SceneModel, scene_bound
 from evennicer.slam.render import render_rays
 
 ROOM0 = [[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]]
+SCREEN = RenderingConfig().prune_screen  # the default middle-occupancy screen of the pruning pass
 
 
 def setup(backend: str):
@@ -141,11 +144,14 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
     print(f"tracking on a real map: {scene}, {ds.camera.width}x{ds.camera.height}, frame 0 mapped "
           f"at GT ({map_iters} iterations, {time.perf_counter() - t0:.0f} s)")
     c2w = torch.as_tensor(np.asarray(f1.c2w), dtype=torch.float32)
+    frames = [ds[i] for i in range(1, min(len(ds), 6))]
+    c2ws = [torch.as_tensor(np.asarray(f.c2w), dtype=torch.float32) for f in frames]
     for nt in threads:
         torch.set_num_threads(nt)
         print(f"{nt} threads")
         _time_tracker(model, cfg, ds, f1, c2w, iters, bf16)
         _breakdown(model, cfg, ds, f1, c2w, iters)
+        _screen_ab(model, cfg, ds, frames, c2ws, iters)
 
 
 def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
@@ -157,7 +163,7 @@ def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
     from evennicer.slam.tracker import Tracker
 
     rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
-                               prune_eps=1e-4)
+                               prune_eps=1e-4, prune_screen=SCREEN)
     tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, torch.device("cpu"))
     query = model.query
     calls: list[tuple[bool, int, float]] = []
@@ -196,18 +202,76 @@ def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
           f"total {m[3] * 1e3:.1f} ms", flush=True)
 
 
+def _screen_ab(model, cfg, ds, frames, c2ws, iters: int) -> None:
+    """The CPU config's row with ``rendering.prune_screen`` off and at its default, alternating
+    every iteration (so both see the same host), on the same pixel draws (two trackers with one
+    seed); then what the screen skipped: over 2000 pixels of each of ``frames`` at its GT pose,
+    the share of samples whose middle raw occupancy is below the screen, and the largest fine
+    raw occupancy among those (alpha = sigmoid(10 raw); the pruning keeps none below -0.92)."""
+    import dataclasses
+
+    from evennicer.geometry import camera_rays
+    from evennicer.slam.render import ray_box_exit, sample_depths
+    from evennicer.slam.tracker import Tracker, sample_pixels
+
+    f1, c2w = frames[0], c2ws[0]
+    fns, times, losses = {}, {}, {}
+    with model.frozen():
+        for screen in (None, SCREEN):
+            rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
+                                       prune_eps=1e-4, prune_screen=screen)
+            tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera,
+                         torch.device("cpu"))
+            fns[screen], times[screen], losses[screen] = tr.rgbd_loss_fn(model, f1.rgb, f1.depth), [], []
+        for i in range(2 * iters + 4):
+            for screen in ((None, SCREEN) if i % 2 == 0 else (SCREEN, None)):
+                pose = c2w.clone().requires_grad_()
+                t0 = time.perf_counter()
+                loss = fns[screen](pose).loss
+                loss.backward()
+                if i >= 4:
+                    times[screen].append(time.perf_counter() - t0)
+                losses[screen].append(float(loss.detach()))
+        rel = max(abs(a - b) / max(abs(b), 1e-12) for a, b in zip(losses[SCREEN], losses[None]))
+        print(f"  24-sample pruned fp32 row, alternating, medians of {2 * iters}: prune_screen off "
+              f"{statistics.median(times[None]) * 1e3:.1f} ms, {SCREEN} "
+              f"{statistics.median(times[SCREEN]) * 1e3:.1f} ms; largest relative loss difference "
+              f"{rel:.1e}", flush=True)
+        gen = torch.Generator().manual_seed(0)
+        screened = total = 0
+        worst = -float("inf")
+        rc = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8)
+        for f, pose in zip(frames, c2ws):
+            h, w = f.depth.shape
+            u, v = sample_pixels(h, w, 2000, cfg.tracking.ignore_edge_h, cfg.tracking.ignore_edge_w, gen)
+            d = torch.as_tensor(f.depth, dtype=torch.float32).reshape(-1)[v * w + u]
+            o, dd = camera_rays(ds.camera, pose, u.float(), v.float())
+            z = sample_depths(ray_box_exit(o, dd, model.bound), d, rc)
+            pts = (o[:, None] + dd[:, None] * z[..., None]).reshape(-1, 3)
+            with torch.no_grad():
+                mid, _ = model.query(pts, "middle")
+                fine, _ = model.query(pts, "fine")
+            below = mid < SCREEN
+            screened += int(below.sum())
+            total += below.numel()
+            if below.any():
+                worst = max(worst, float(fine[below].max()))
+    print(f"  screened out at {SCREEN}: {100 * screened / total:.1f} % of {total} samples "
+          f"({len(frames)} frames at GT), largest fine raw occupancy among them {worst:.2f}", flush=True)
+
+
 def _time_tracker(model, cfg, ds, f1, c2w, iters: int, bf16: list[bool]) -> None:
     import dataclasses
 
     from evennicer.slam.tracker import Tracker
 
     dev = torch.device("cpu")
-    print(f"{'samples':>8} {'prune':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
+    print(f"{'samples':>8} {'prune':>6} {'screen':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
     for ns, nsurf in ((32, 16), (16, 8)):
-        for prune in (0.0, 1e-4):
+        for prune, screen in ((0.0, None), (1e-4, None), (1e-4, SCREEN)):
             for bf in bf16:
                 rcfg = dataclasses.replace(cfg.rendering, n_samples=ns, n_surface=nsurf, autocast_bf16=bf,
-                                           prune_eps=prune)
+                                           prune_eps=prune, prune_screen=screen)
                 tcfg = dataclasses.replace(cfg.tracking, pixels=200)
                 tr = Tracker(tcfg, rcfg, ds.camera, dev)
                 with model.frozen():
@@ -218,8 +282,8 @@ def _time_tracker(model, cfg, ds, f1, c2w, iters: int, bf16: list[bool]) -> None
                         fn(pose).loss.backward()
 
                     w, c = time_it(step, iters)
-                print(f"{ns + nsurf:>8} {prune:>6g} {'bf16' if bf else 'fp32':>5} | {w:8.1f} {c:7.1f}",
-                      flush=True)
+                print(f"{ns + nsurf:>8} {prune:>6g} {'-' if screen is None else screen:>6} "
+                      f"{'bf16' if bf else 'fp32':>5} | {w:8.1f} {c:7.1f}", flush=True)
 
 
 def main() -> None:

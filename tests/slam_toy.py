@@ -110,7 +110,8 @@ class AnalyticScene(torch.nn.Module):
     def device(self) -> torch.device:
         return self.bound.device
 
-    def query(self, p, stage="color", grids=None, autocast_bf16=False):
+    def query(self, p, stage="color", grids=None, autocast_bf16=False, screen=None):
+        # one level, no fine residual: the renderer's middle-occupancy screen changes nothing
         d_room = torch.minimum(p - self.room[:, 0], self.room[:, 1] - p).amin(-1)
         c = self.box.mean(1)
         half = (self.box[:, 1] - self.box[:, 0]) / 2

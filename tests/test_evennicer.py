@@ -72,7 +72,8 @@ class GTStandIn(nn.Module):
     def device(self) -> torch.device:
         return self.sdf.device
 
-    def query(self, points, stage="color", grids=None, autocast_bf16=False):
+    def query(self, points, stage="color", grids=None, autocast_bf16=False, screen=None):
+        # one level, no fine residual: the renderer's middle-occupancy screen changes nothing
         lo, hi = self._bound[:, 0], self._bound[:, 1]
         g = (2 * (points - lo) / (hi - lo) - 1).reshape(1, -1, 1, 1, 3)
         sdf = F.grid_sample(self.sdf, g, align_corners=True, padding_mode="border").reshape(-1)

@@ -276,3 +276,30 @@ def test_reused_pruning_pass_same_rays():
     o, d = camera_rays(cam, base.clone().requires_grad_(), u[:10], v[:10])
     with pytest.raises(ValueError, match="pruned"):  # a pass of other rays is refused
         render_rays(m, o, d, depth[:10], cfg, prune=1e-4, pruned=fresh.pruned)
+
+
+def test_screened_pruning_pass_skips_the_fine_decoder_in_free_space():
+    """``rendering.prune_screen``: the pruning pass runs the fine decoder only where the middle
+    occupancy reaches the screen. On the plane model (no fine residual) the pruned render and
+    its pose gradient are the same bits with and without it, while the fine decoder sees only
+    the samples within 0.5 m of the plane (middle raw = 4 (z - 0.3) >= -2)."""
+    m, cam, u, v, depth, cfg, _ = _pruning_case()
+    sizes = []
+    fine_fwd = m.decoders.fine.forward
+    m.decoders.fine.forward = lambda p, *a, **k: (sizes.append(len(p)), fine_fwd(p, *a, **k))[1]
+    res = []
+    for screen in (None, -2.0):
+        sizes.clear()
+        c2w = torch.eye(4)
+        c2w[:3, 3] = torch.tensor([0.1, -0.2, -0.9])
+        c2w.requires_grad_()
+        o, d = camera_rays(cam, c2w, u, v)
+        out = render_rays(m, o, d, depth, dataclasses.replace(cfg, prune_screen=screen), prune=1e-4)
+        (gr,) = torch.autograd.grad((out.depth - depth).abs().sum() + out.rgb.sum(), c2w)
+        pts = (o[:, None] + d[:, None] * out.z[..., None]).reshape(-1, 3).detach()
+        res.append((out, gr, list(sizes), int((4.0 * (pts[:, 2] - 0.3) >= -2.0).sum())))
+    (full, g_full, s_full, _), (scr, g_scr, s_scr, near) = res
+    assert s_full[0] == 40 * 24 and s_scr[0] == near < 0.8 * 40 * 24
+    assert s_scr[1:] == s_full[1:]  # the differentiable pass is not screened
+    torch.testing.assert_close(scr.depth, full.depth, rtol=0, atol=0)
+    torch.testing.assert_close(g_scr, g_full, rtol=0, atol=0)

@@ -314,6 +314,61 @@ def test_fused_mlp_equals_nice_loop():
                 torch.testing.assert_close(a, b)
 
 
+def test_screened_fine_query():
+    """``query(p, 'fine', screen=s)``: the fine occupancy where the middle one is >= s, the
+    middle one below it (the fine decoder sees only the points above), 100 outside the bound."""
+    m = _tiny_model()
+    with torch.no_grad():
+        for _, v in m.grids.items():
+            v.normal_(0, 0.5, generator=torch.Generator().manual_seed(1))
+    pts = torch.rand(300, 3, generator=torch.Generator().manual_seed(2)) * 0.9 + 0.05
+    seen = []
+    fine_fwd = m.decoders.fine.forward
+    m.decoders.fine.forward = lambda p, *a, **k: (seen.append(len(p)), fine_fwd(p, *a, **k))[1]
+    with torch.no_grad():
+        r_mid, _ = m.query(pts, "middle")
+        r_fine, _ = m.query(pts, "fine")
+        screen = float(r_mid.median())
+        seen.clear()
+        r_scr, c_scr = m.query(pts, "fine", screen=screen)
+        r_out, _ = m.query(torch.tensor([[1.3, 0.5, 0.5]]), "fine", screen=screen)
+    above = r_mid >= screen
+    assert 0 < int(above.sum()) < len(pts) and seen[0] == int(above.sum())
+    torch.testing.assert_close(r_scr[above], r_fine[above], rtol=1e-6, atol=1e-6)
+    assert torch.equal(r_scr[~above], r_mid[~above]) and not torch.equal(r_scr, r_fine)
+    assert r_out.item() == 100.0 and torch.all(c_scr == 0)
+    with pytest.raises(ValueError, match="screen"):
+        m.query(pts, "color", screen=screen)
+
+
+def test_mlp_without_autograd_and_cached_plan_give_the_same_bits():
+    """The in-place accumulation without autograd and the plan kept by ``MLP.cached`` (entered
+    by ``SceneModel.frozen``) change no bit of the output; the plan is made once per feature
+    layout, dropped on exit, and a weight changed afterwards is seen."""
+    m = _tiny_model()
+    g = torch.Generator().manual_seed(3)
+    p = torch.rand(40, 3, generator=g)
+    f_fine, f_mid = torch.randn(40, 8, generator=g), torch.randn(40, 8, generator=g)
+    fine = m.decoders.fine
+    ref = fine(p, (f_fine, f_mid))
+    with torch.no_grad():
+        assert torch.equal(fine(p, (f_fine, f_mid)), ref)
+    made = []
+    plan = fine.plan
+    fine.plan = lambda widths: (made.append(widths), plan(widths))[1]
+    with m.frozen():
+        assert all(d._plan == {} for d in (m.decoders.middle, fine, m.decoders.color))
+        for _ in range(3):
+            assert torch.equal(fine(p, (f_fine, f_mid)), ref.detach())
+        with torch.no_grad():
+            assert torch.equal(fine(p, (f_fine, f_mid)), ref.detach())
+        torch.testing.assert_close(fine(p, torch.cat([f_fine, f_mid], -1)), ref.detach())
+    assert made == [(8, 8), (16,)] and fine._plan is None
+    with torch.no_grad():
+        fine.output_linear.bias.add_(1.0)
+    torch.testing.assert_close(fine(p, (f_fine, f_mid)), ref + 1.0)
+
+
 def test_load_nice_checkpoint_layout(tmp_path):
     cfg = DecodersConfig()
     src = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(5))

@@ -100,6 +100,10 @@ class RenderingConfig:
                            doc="renders with a pose gradient only (tracking, event loss): the "
                                "differentiable decoder pass only at samples whose gradient can "
                                "exceed this (render.prune_mask); 0 = every sample")
+    prune_screen: float | None = opt(-8.0, hi=0.0,
+                                     doc="that pruning pass evaluates the fine residual only "
+                                         "where the middle raw occupancy is >= this (free space "
+                                         "below it keeps the middle value); null = everywhere")
 
 
 @dataclass

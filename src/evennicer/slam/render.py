@@ -134,6 +134,8 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     T > prune and either alpha (1 - alpha) > prune (the occupancy still responds to the point) or
     weight > prune. The other samples keep their no-grad occupancy and zero colour; their
     contribution to the outputs and gradients is below ``prune`` (see :func:`prune_mask`).
+    That pass runs the fine stage screened by ``cfg.prune_screen`` (``model.query(...,
+    screen=)``: the fine residual only where the middle occupancy can matter).
     ``pruned`` (with ``prune`` > 0): an earlier pruning pass of the same rays' samples (its
     ``RenderOut.pruned``), used instead of a new one: the kept set and the other samples'
     occupancy come from the pose it ran at (exact there, an approximation at poses near it).
@@ -153,7 +155,9 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     if pruned is None:
         with torch.no_grad():
             geo = "fine" if stage == "color" else stage
-            raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16)
+            screen = {"screen": cfg.prune_screen} if geo == "fine" and cfg.prune_screen is not None else {}
+            raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16,
+                                  **screen)
             idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
         pruned = Pruned(idx, raw0)
     idx = pruned.idx

@@ -77,12 +77,16 @@ class SceneModel(nn.Module):
     @contextlib.contextmanager
     def frozen(self) -> Iterator[SceneModel]:
         """Context: every parameter has requires_grad False inside (the tracker's frozen map);
-        the previous flags are restored on exit."""
+        the previous flags are restored on exit. The decoders' fused weights are made once
+        inside (``MLP.cached``): the weights must not change in the context."""
         flags = [(p, p.requires_grad) for p in self.parameters()]
         for p, _ in flags:
             p.requires_grad_(False)
         try:
-            yield self
+            with contextlib.ExitStack() as stack:
+                for m in (self.decoders.middle, self.decoders.fine, self.decoders.color):
+                    stack.enter_context(m.cached())
+                yield self
         finally:
             for p, f in flags:
                 p.requires_grad_(f)
@@ -106,17 +110,23 @@ class SceneModel(nn.Module):
         return trilinear(g, p_nor, self.backend)
 
     def query(self, points: torch.Tensor, stage: str = "color",
-              grids: dict[str, torch.Tensor] | None = None, autocast_bf16: bool = False
-              ) -> tuple[torch.Tensor, torch.Tensor]:
+              grids: dict[str, torch.Tensor] | None = None, autocast_bf16: bool = False,
+              screen: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw occupancy (N,) and colour (N, 3) at world points (N, 3).
 
         stage: 'middle' (middle only), 'fine' (middle + fine residual), 'color' (fine occupancy
         plus the colour decoder), 'coarse'. Colour is zeros except in 'color'. Points not
         strictly inside the bound get raw occupancy 100 (alpha = 1). ``grids`` optionally
         replaces levels by other tensors of the same shapes (e.g. a frustum-masked copy).
+        ``screen`` (stage 'fine' only): the fine residual only at points whose middle occupancy
+        is at least ``screen``; the others keep the middle one (see :meth:`_query_screened`).
         """
         if stage not in STAGES:
             raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+        if screen is not None:
+            if stage != "fine":
+                raise ValueError(f"screen: only for stage 'fine', got {stage!r}")
+            return self._query_screened(points, screen, grids, autocast_bf16)
         dec = self.decoders
         dtype = points.dtype
         zeros3 = points.new_zeros(points.shape[0], 3)
@@ -142,6 +152,28 @@ class SceneModel(nn.Module):
                 occ = occ + dec.fine(points, (f_fine, f_mid.detach()), embs[1])
             rgb = dec.color(points, f_col, embs[2])[:, :3].to(dtype) if f_col is not None else zeros3
         return self._mask_outside(points, occ.to(dtype).squeeze(-1)), rgb
+
+    def _query_screened(self, points: torch.Tensor, screen: float,
+                        grids: dict[str, torch.Tensor] | None, autocast_bf16: bool
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Stage 'fine', screened (the tracker's pruning pass, ``rendering.prune_screen``): the
+        middle decoder everywhere, the fine lookup and residual only where the middle raw
+        occupancy is >= ``screen``. Below it alpha_middle = sigmoid(10 raw) is tiny (2e-35 at
+        -8); the points kept out are free space, where the residual measured -7.3..+7.1 on our
+        maps and the fine raw occupancy stayed below -2 (alpha < 3e-9). Occupancy (N,), zeros."""
+        dec = self.decoders
+        f_mid = self.features(points, "middle", grids)
+        with _autocast(points, autocast_bf16):
+            occ = dec.middle(points, f_mid, dec.middle.embedder(points)).squeeze(-1)
+        sel = (occ >= screen).nonzero().squeeze(1)
+        if sel.numel():
+            p_s = points[sel]
+            f_fine = self.features(p_s, "fine", grids)
+            emb = dec.fine.embedder(p_s)
+            with _autocast(points, autocast_bf16):
+                res = dec.fine(p_s, (f_fine, f_mid.detach()[sel]), emb).squeeze(-1)
+            occ = occ.index_add(0, sel, res.to(occ.dtype))
+        return self._mask_outside(points, occ.to(points.dtype)), points.new_zeros(points.shape[0], 3)
 
     def _mask_outside(self, points: torch.Tensor, occ: torch.Tensor) -> torch.Tensor:
         return torch.where(self.inside(points), occ, occ.new_full((), OUTSIDE_RAW))
