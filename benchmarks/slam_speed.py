@@ -5,6 +5,7 @@ the colour decoder), points/s, for both lookup backends, float32 and bf16 autoca
 Default sizes: Replica room0 bound, grids 0.32 / 0.16 / 0.16 m x 32 channels, NICE decoders.
 
     python benchmarks/slam_speed.py [--iters 20] [--threads 1,2] [--backends numba,grid_sample]
+        [--device cuda]
 
 ``--scene DIR`` (a dataset written by ``evennicer synth``) adds the tracker's own iteration on a
 real map: frame 0 is mapped at its GT pose (``--map-iters``, the CPU config synthetic/nice) and
@@ -33,31 +34,40 @@ from evennicer.slam.render import render_rays
 
 ROOM0 = [[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]]
 SCREEN = RenderingConfig().prune_screen  # the default middle-occupancy screen of the pruning pass
+DEV = torch.device("cpu")  # --device
+
+
+def _sync() -> None:
+    """Wait for the device (CUDA runs asynchronously), so that wall times cover the work."""
+    if DEV.type == "cuda":
+        torch.cuda.synchronize(DEV)
 
 
 def setup(backend: str):
     gcfg = GridConfig(bound=ROOM0, lookup=backend)
-    model = SceneModel(gcfg, DecodersConfig(), scene_bound(gcfg), seed=0)
+    model = SceneModel(gcfg, DecodersConfig(), scene_bound(gcfg), device=DEV, seed=0)
     cam = PinholeCamera(680, 1200, 600.0, 600.0, 599.5, 339.5)
     c2w = torch.eye(4)
     c2w[:3, 3] = torch.tensor([2.0, 1.0, 0.0])
-    return model, cam, c2w
+    return model, cam, c2w.to(DEV)
 
 
 def rays(cam, n, gen):
     u = torch.randint(0, cam.width, (n,), generator=gen).float()
     v = torch.randint(0, cam.height, (n,), generator=gen).float()
     depth = torch.rand(n, generator=gen) * 3 + 0.5
-    return u, v, depth
+    return u.to(DEV), v.to(DEV), depth.to(DEV)
 
 
 def time_it(fn, iters: int) -> tuple[float, float]:
     for _ in range(3):
         fn()
+    _sync()
     wall, cpu = [], []
     for _ in range(iters):
         t, c = time.perf_counter(), time.process_time()
         fn()
+        _sync()
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return statistics.median(wall) * 1e3, statistics.median(cpu) * 1e3
@@ -103,12 +113,12 @@ def bench_lookup(iters: int) -> None:
     from evennicer.slam.model import trilinear
 
     gen = torch.Generator().manual_seed(0)
-    grid = torch.randn(44, 56, 74, 32, generator=gen)
+    grid = torch.randn(44, 56, 74, 32, generator=gen).to(DEV)
     for n, to_grid in ((9600, False), (48000, True)):
         base = (torch.rand(n // 48, 1, 3, generator=gen) * 1.6 - 0.8
-                + torch.rand(1, 48, 3, generator=gen) * 0.2).reshape(-1, 3)
+                + torch.rand(1, 48, 3, generator=gen) * 0.2).reshape(-1, 3).to(DEV)
         row = []
-        for backend in ("numba", "grid_sample"):
+        for backend in ("numba", "grid_sample") if DEV.type == "cpu" else ("grid_sample",):
             g = grid.clone().requires_grad_(to_grid)
             p = base.clone().requires_grad_(not to_grid)
 
@@ -135,7 +145,7 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
     torch.set_num_threads(max(threads))
     cfg = load_config("synthetic/nice", [f"data.path={scene}", f"mapping.iters_first={map_iters}"])
     ds = open_dataset(cfg.camera, cfg.data)
-    dev = torch.device("cpu")
+    dev = DEV
     model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1)), dev)
     f0, f1 = ds[0], ds[1]
     t0 = time.perf_counter()
@@ -143,9 +153,9 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
         model, f0.rgb, f0.depth, f0.c2w, [], first=True)
     print(f"tracking on a real map: {scene}, {ds.camera.width}x{ds.camera.height}, frame 0 mapped "
           f"at GT ({map_iters} iterations, {time.perf_counter() - t0:.0f} s)")
-    c2w = torch.as_tensor(np.asarray(f1.c2w), dtype=torch.float32)
+    c2w = torch.as_tensor(np.asarray(f1.c2w), dtype=torch.float32, device=dev)
     frames = [ds[i] for i in range(1, min(len(ds), 6))]
-    c2ws = [torch.as_tensor(np.asarray(f.c2w), dtype=torch.float32) for f in frames]
+    c2ws = [torch.as_tensor(np.asarray(f.c2w), dtype=torch.float32, device=dev) for f in frames]
     for nt in threads:
         torch.set_num_threads(nt)
         print(f"{nt} threads")
@@ -164,13 +174,15 @@ def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
 
     rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
                                prune_eps=1e-4, prune_screen=SCREEN)
-    tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, torch.device("cpu"))
+    tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, DEV)
     query = model.query
     calls: list[tuple[bool, int, float]] = []
 
     def timed_query(points, *a, **kw):
+        _sync()
         t = time.perf_counter()
         out = query(points, *a, **kw)
+        _sync()
         calls.append((points.requires_grad, points.shape[0], time.perf_counter() - t))
         return out
 
@@ -184,8 +196,10 @@ def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
                 t0 = time.perf_counter()
                 pose = c2w.clone().requires_grad_()
                 loss = fn(pose).loss
+                _sync()
                 t1 = time.perf_counter()
                 loss.backward()
+                _sync()
                 t2 = time.perf_counter()
                 prune = sum(c[2] for c in calls if not c[0])
                 diff = sum(c[2] for c in calls if c[0])
@@ -220,8 +234,7 @@ def _screen_ab(model, cfg, ds, frames, c2ws, iters: int) -> None:
         for screen in (None, SCREEN):
             rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
                                        prune_eps=1e-4, prune_screen=screen)
-            tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera,
-                         torch.device("cpu"))
+            tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, DEV)
             fns[screen], times[screen], losses[screen] = tr.rgbd_loss_fn(model, f1.rgb, f1.depth), [], []
         for i in range(2 * iters + 4):
             for screen in ((None, SCREEN) if i % 2 == 0 else (SCREEN, None)):
@@ -229,6 +242,7 @@ def _screen_ab(model, cfg, ds, frames, c2ws, iters: int) -> None:
                 t0 = time.perf_counter()
                 loss = fns[screen](pose).loss
                 loss.backward()
+                _sync()
                 if i >= 4:
                     times[screen].append(time.perf_counter() - t0)
                 losses[screen].append(float(loss.detach()))
@@ -244,8 +258,8 @@ def _screen_ab(model, cfg, ds, frames, c2ws, iters: int) -> None:
         for f, pose in zip(frames, c2ws):
             h, w = f.depth.shape
             u, v = sample_pixels(h, w, 2000, cfg.tracking.ignore_edge_h, cfg.tracking.ignore_edge_w, gen)
-            d = torch.as_tensor(f.depth, dtype=torch.float32).reshape(-1)[v * w + u]
-            o, dd = camera_rays(ds.camera, pose, u.float(), v.float())
+            d = torch.as_tensor(f.depth, dtype=torch.float32).reshape(-1)[v * w + u].to(DEV)
+            o, dd = camera_rays(ds.camera, pose, u.float().to(DEV), v.float().to(DEV))
             z = sample_depths(ray_box_exit(o, dd, model.bound), d, rc)
             pts = (o[:, None] + dd[:, None] * z[..., None]).reshape(-1, 3)
             with torch.no_grad():
@@ -265,7 +279,7 @@ def _time_tracker(model, cfg, ds, f1, c2w, iters: int, bf16: list[bool]) -> None
 
     from evennicer.slam.tracker import Tracker
 
-    dev = torch.device("cpu")
+    dev = DEV
     print(f"{'samples':>8} {'prune':>6} {'screen':>6} {'mlp':>5} | {'track ms':>8} {'(cpu)':>7}")
     for ns, nsurf in ((32, 16), (16, 8)):
         for prune, screen in ((0.0, None), (1e-4, None), (1e-4, SCREEN)):
@@ -296,7 +310,20 @@ def main() -> None:
     ap.add_argument("--scene", default=None, help="synthetic dataset dir: time the tracker on a real map")
     ap.add_argument("--map-iters", type=int, default=300, help="first-frame mapping iterations (--scene)")
     ap.add_argument("--only-scene", action="store_true", help="only the real-map figures")
+    ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (on CUDA the "
+                                                    "lookup is grid_sample; numba is CPU-only)")
     args = ap.parse_args()
+    global DEV
+    from evennicer.device import select_device
+    from evennicer.errors import ConfigError
+
+    try:
+        DEV = select_device(args.device)
+    except ConfigError as e:
+        raise SystemExit(f"slam_speed.py: {e}") from None
+    backends = args.backends if DEV.type == "cpu" else "grid_sample"
+    if DEV.type == "cuda":
+        print(f"device {torch.cuda.get_device_name(DEV)}")
     print(f"torch {torch.__version__}, cpu count {os.cpu_count()}, loadavg before "
           f"{tuple(round(x, 2) for x in os.getloadavg())}")
     bf16 = [x == "1" for x in args.bf16.split(",")]
@@ -313,7 +340,7 @@ def main() -> None:
           f"{'map ms':>7} {'(cpu)':>7} {'pts/s':>9}")
     for nt in (int(x) for x in args.threads.split(",")):
         torch.set_num_threads(nt)
-        for backend in args.backends.split(","):
+        for backend in backends.split(","):
             for bf in bf16:
                 r = bench(backend, bf, args.iters)
                 print(f"{nt:>7} {backend:>11} {'bf16' if bf else 'fp32':>5} | {r['track_ms']:8.1f} "
