@@ -164,17 +164,23 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
         _screen_ab(model, cfg, ds, frames, c2ws, iters)
 
 
-def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
-    """Where one iteration of the CPU config's row (24 samples, pruned, fp32) goes: the
-    gradient-free pruning pass, the differentiable pass over the kept samples, the backward and
-    the rest (sampling, compositing, loss); medians over ``iters`` iterations."""
+def _cpu_row_tracker(cfg, ds, screen: float | None):
+    """The tracker of the CPU config's row: 16 + 8 samples, pruned (eps 1e-4), float32, 200 px,
+    the pruning pass screened at ``screen`` (None = not screened)."""
     import dataclasses
 
     from evennicer.slam.tracker import Tracker
 
     rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
-                               prune_eps=1e-4, prune_screen=SCREEN)
-    tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, DEV)
+                               prune_eps=1e-4, prune_screen=screen)
+    return Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, DEV)
+
+
+def _breakdown(model, cfg, ds, f1, c2w, iters: int) -> None:
+    """Where one iteration of the CPU config's row (24 samples, pruned, fp32) goes: the
+    gradient-free pruning pass, the differentiable pass over the kept samples, the backward and
+    the rest (sampling, compositing, loss); medians over ``iters`` iterations."""
+    tr = _cpu_row_tracker(cfg, ds, SCREEN)
     query = model.query
     calls: list[tuple[bool, int, float]] = []
 
@@ -226,15 +232,13 @@ def _screen_ab(model, cfg, ds, frames, c2ws, iters: int) -> None:
 
     from evennicer.geometry import camera_rays
     from evennicer.slam.render import ray_box_exit, sample_depths
-    from evennicer.slam.tracker import Tracker, sample_pixels
+    from evennicer.slam.tracker import sample_pixels
 
     f1, c2w = frames[0], c2ws[0]
     fns, times, losses = {}, {}, {}
     with model.frozen():
         for screen in (None, SCREEN):
-            rcfg = dataclasses.replace(cfg.rendering, n_samples=16, n_surface=8, autocast_bf16=False,
-                                       prune_eps=1e-4, prune_screen=screen)
-            tr = Tracker(dataclasses.replace(cfg.tracking, pixels=200), rcfg, ds.camera, DEV)
+            tr = _cpu_row_tracker(cfg, ds, screen)
             fns[screen], times[screen], losses[screen] = tr.rgbd_loss_fn(model, f1.rgb, f1.depth), [], []
         for i in range(2 * iters + 4):
             for screen in ((None, SCREEN) if i % 2 == 0 else (SCREEN, None)):

@@ -124,7 +124,8 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
                 depth_max: float | torch.Tensor | None = None,
                 generator: torch.Generator | None = None, prune: float = 0.0,
                 pruned: Pruned | None = None) -> RenderOut:
-    """Render rays o (N, 3), d (N, 3) with the scene ``model`` (``query(points, stage)``).
+    """Render rays o (N, 3), d (N, 3) with the scene ``model`` (``query(points, stage, grids=,
+    autocast_bf16=, screen=)``, as ``SceneModel.query``).
 
     depth (N,) metres or None (no surface samples). The samples z are pose-independent (computed
     from detached rays), so the pose gradient flows only through ``p = o + z d``.
@@ -155,9 +156,8 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     if pruned is None:
         with torch.no_grad():
             geo = "fine" if stage == "color" else stage
-            screen = {"screen": cfg.prune_screen} if geo == "fine" and cfg.prune_screen is not None else {}
             raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16,
-                                  **screen)
+                                  screen=cfg.prune_screen if geo == "fine" else None)
             idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
         pruned = Pruned(idx, raw0)
     idx = pruned.idx

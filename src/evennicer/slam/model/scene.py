@@ -159,8 +159,8 @@ class SceneModel(nn.Module):
         """Stage 'fine', screened (the tracker's pruning pass, ``rendering.prune_screen``): the
         middle decoder everywhere, the fine lookup and residual only where the middle raw
         occupancy is >= ``screen``. Below it alpha_middle = sigmoid(10 raw) is tiny (2e-35 at
-        -8); the points kept out are free space, where the residual measured -7.3..+7.1 on our
-        maps and the fine raw occupancy stayed below -2 (alpha < 3e-9). Occupancy (N,), zeros."""
+        -8); the points kept out are free space, whose fine occupancy ``benchmarks/slam_speed.py
+        --scene`` prints (at most -2.12 on room0, docs/benchmarks.md). Occupancy (N,), zeros."""
         dec = self.decoders
         f_mid = self.features(points, "middle", grids)
         with _autocast(points, autocast_bf16):
