@@ -56,7 +56,7 @@ def main() -> None:
     cfg = load_config("synthetic/nice", [f"data.path={args.scene}", "mapping.iters_first=300"])
     ds = open_dataset(cfg.camera, cfg.data)
     dev = torch.device("cpu")
-    model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1)), dev)
+    model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1))[0], dev)
     f0, f1 = ds[0], ds[1]
     Mapper(cfg.mapping, cfg.decoders, cfg.rendering, ds.camera, dev).map_frame(
         model, f0.rgb, f0.depth, f0.c2w, [], first=True)

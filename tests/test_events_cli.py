@@ -152,7 +152,6 @@ def test_events_cli_on_real_tum_slice_and_attach_raw(tum_slice, tmp_path, capsys
     # stored image of that interval up to microsecond rounding at the ends
     k = ts.index(ds.timestamps[2])
     assert ts.index(ds.timestamps[1]) == k - 1
-    e = ds.crop_edge
-    ref = imgs[k][:, e:480 - e, e:640 - e]
+    ref = ds.prepare_events(imgs[k])  # undistorted and cropped as the frames are
     assert ds[2].events.shape == (2, ds.camera.height, ds.camera.width) == ref.shape
     assert abs(int(ds[2].events.sum()) - int(ref.sum())) <= 0.001 * ref.sum() + 5

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 
 import cv2
 import h5py
 import numpy as np
 import pytest
 
+from evennicer.data.frame import Dataset
 from evennicer.errors import DataError
 from evennicer.events.images import area_sum, integrate
 from evennicer.events.io import (
@@ -207,23 +207,21 @@ def test_write_event_pngs_n_minus_one_files(tmp_path):
 # --------------------------------------------------------------------------- attach_events
 
 
-def fake_dataset(root: Path, n=6, h=12, w=16, frame_ids=None, crop_edge=0, out_hw=None):
-    raw = PinholeCamera(h, w, 10.0, 10.0, w / 2 - 0.5, h / 2 - 0.5)
-    cam = raw.crop(crop_edge)
-    if out_hw:
-        cam = cam.scaled(*out_hw)
-    ids = np.arange(n) if frame_ids is None else np.asarray(frame_ids)
-    return SimpleNamespace(root=root, raw_camera=raw, camera=cam, crop_edge=crop_edge, frame_ids=ids,
-                           timestamps=ids / 10.0, event_source=None, __len__=None)
+class MemDataset(Dataset):
+    """A frame-less reader with the real preparation steps (undistortion, crop, resize)."""
 
-
-class DS(SimpleNamespace):
-    def __len__(self):
-        return len(self.frame_ids)
+    def __init__(self, root: Path, n=6, h=12, w=16, frame_ids=None, crop_edge=0, out_hw=None,
+                 distortion=(), timestamps=None):
+        raw = PinholeCamera(h, w, 10.0, 10.0, w / 2 - 0.5, h / 2 - 0.5, tuple(distortion))
+        super().__init__(raw, crop_edge, list(out_hw) if out_hw else None)
+        self.root = root
+        self.frame_ids = np.arange(n) if frame_ids is None else np.asarray(frame_ids)
+        self.timestamps = (self.frame_ids / 10.0 if timestamps is None
+                           else np.asarray(timestamps, np.float64))
 
 
 def make_ds(root, **kw):
-    return DS(**{k: v for k, v in vars(fake_dataset(root, **kw)).items() if k != "__len__"})
+    return MemDataset(root, **kw)
 
 
 def test_attach_events_h5_default_path_stride_crop_resize(tmp_path):
@@ -238,10 +236,46 @@ def test_attach_events_h5_default_path_stride_crop_resize(tmp_path):
     assert ds.event_source(0).sum() == 0
     np.testing.assert_array_equal(ds.event_source(1), counts[2] + counts[3])
     np.testing.assert_array_equal(ds.event_source(2), counts[4:7].sum(0))
+    ds = attach_events(make_ds(tmp_path, n=7, crop_edge=2))
+    got = ds.event_source(3)
+    assert got.shape == (2, 8, 12) and got.dtype == np.int32
+    np.testing.assert_array_equal(got, counts[3][:, 2:-2, 2:-2])
+    # resized: an area *mean*, a count per sensor pixel (a sum would be 4x here)
     ds = attach_events(make_ds(tmp_path, n=7, crop_edge=2, out_hw=(4, 6)))
     got = ds.event_source(3)
-    assert got.shape == (2, 4, 6) and got.dtype == np.int32
-    np.testing.assert_array_equal(got, area_sum(counts[3][:, 2:-2, 2:-2], 4, 6))
+    assert got.shape == (2, 4, 6) and got.dtype == np.float32
+    np.testing.assert_allclose(got, area_sum(counts[3][:, 2:-2, 2:-2], 4, 6) / 4.0, rtol=1e-5)
+
+
+def test_attach_events_by_timestamp_with_dropped_frames(tmp_path):
+    """TUM's association drops frames: frame i of the dataset is not event image i. The events
+    of a kept frame are the sum since the previous kept frame, found by time."""
+    counts = np.random.default_rng(8).integers(0, 5, (8, 2, 12, 16)).astype(np.int32)
+    counts[0] = 0
+    t_img = 100.0 + np.arange(8) / 30.0
+    write_event_images_h5(tmp_path / "ev.h5", counts, t_img)
+    keep = [0, 1, 4, 5, 7]  # raw frames 2, 3 and 6 dropped
+    ds = attach_events(make_ds(tmp_path, n=5, frame_ids=np.arange(5), timestamps=t_img[keep]),
+                       tmp_path / "ev.h5")  # frame_ids deliberately wrong: time decides
+    np.testing.assert_array_equal(ds.event_source(2), counts[2:5].sum(0))
+    np.testing.assert_array_equal(ds.event_source(4), counts[6] + counts[7])
+    with pytest.raises(DataError, match="no event image at the time of frame 0"):
+        attach_events(make_ds(tmp_path, n=3, timestamps=t_img[:3] + 1000.0), tmp_path / "ev.h5")
+
+
+def test_attach_events_undistorted_with_the_frames(tmp_path):
+    """Event images at the raw sensor size are undistorted exactly as the depth frames are."""
+    counts = np.zeros((3, 2, 12, 16), np.int32)
+    counts[1, 1, 1:3, 1:3] = 7  # event pixels near a corner, where distortion moves them
+    write_event_images_h5(tmp_path / "ev.h5", counts, np.arange(3) / 10.0)
+    dist = (0.8, 0.0, 0.0, 0.0, 0.0)
+    ds = attach_events(make_ds(tmp_path, n=3, distortion=dist), tmp_path / "ev.h5")
+    got = ds.event_source(1)
+    marker = np.zeros((12, 16), np.float32)
+    marker[1:3, 1:3] = 7
+    want = cv2.remap(marker, *ds._maps, cv2.INTER_NEAREST)
+    np.testing.assert_array_equal(got[1], want)
+    assert got[1].sum() > 0 and not np.array_equal(got[1], marker)
 
 
 def test_attach_events_png_folder_and_raw_file(tmp_path):

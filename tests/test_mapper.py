@@ -145,9 +145,35 @@ def test_frustum_selection_leaves_unseen_grid_nodes_untouched():
     mp.map_frame(model, f.rgb, f.depth, f.c2w, [_kf(0, f.c2w)])
     for n in ("middle", "fine"):
         diff = (model.grids[n].detach() - before[n]).abs().sum(-1)
-        outside = masks[n][..., 0] == 0
+        outside = torch.ones(diff.numel(), dtype=torch.bool)
+        outside[masks[n]] = False
+        outside = outside.reshape(diff.shape)
         assert bool(outside.any()) and float(diff[outside].max()) == 0.0
         assert float(diff[~outside].max()) > 0.0
+
+
+def test_row_adam_equals_dense_adam_on_masked_gradients():
+    """The frustum-selected grid update: Adam on the selected rows gives the same bits as
+    torch's dense Adam with the gradient zeroed outside them, and leaves the rest untouched."""
+    from evennicer.slam.mapper import RowAdam
+
+    gen = torch.Generator().manual_seed(0)
+    g0 = torch.randn(3, 4, 5, 6, generator=gen)
+    mask = torch.rand(3, 4, 5, generator=gen) > 0.6
+    idx = torch.as_tensor(np.flatnonzero(mask.numpy().reshape(-1)))
+    dense = g0.clone().requires_grad_(True)
+    rows = g0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([{"params": [dense], "lr": 0.0}])
+    ra = RowAdam(rows, idx)
+    for k, lr in enumerate([0.1, 0.1, 0.0, 0.05, 0.05]):
+        grad = torch.randn(g0.shape, generator=gen) * (k + 1)
+        opt.param_groups[0]["lr"] = lr
+        dense.grad = grad * mask[..., None]
+        rows.grad = grad.clone()  # RowAdam reads only the selected rows
+        opt.step()
+        ra.step(lr)
+    assert torch.equal(dense.detach(), rows.detach())
+    assert torch.equal(rows.detach()[~mask], g0[~mask]) and not torch.equal(rows.detach(), g0)
 
 
 def test_first_mapping_call_lowers_the_depth_error():

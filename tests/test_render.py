@@ -98,16 +98,16 @@ def _plane_model(backend="numba", dtype=torch.float64, z0=0.3, slope=4.0):
     return m.to(dtype)
 
 
-def test_out_of_box_points_give_alpha_one():
+def test_out_of_box_points_are_empty():
+    """Outside the bound nothing is solid: a ray from outside, looking away, sees nothing."""
     m = _model()
     cfg = RenderingConfig(n_samples=8, n_surface=0)
     o = torch.tensor([[3.0, 0.0, 0.0]])  # starts outside the box, looking away
     d = torch.tensor([[1.0, 0.0, 0.0]])
     out = render_rays(m, o, d, None, cfg)
-    assert abs(out.weights[0, 0].item() - 1.0) < 1e-6
-    torch.testing.assert_close(out.depth, out.z[:, 0])
+    assert out.weights.abs().max().item() < 1e-6 and torch.isfinite(out.depth).all()
     raw, _ = m.query(torch.tensor([[1.5, 0.0, 0.0]]), "color")
-    assert torch.sigmoid(10 * raw).item() == 1.0
+    assert torch.sigmoid(10 * raw).item() == 0.0
 
 
 def _pose(xi: torch.Tensor, base: torch.Tensor) -> torch.Tensor:

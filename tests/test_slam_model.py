@@ -13,6 +13,7 @@ from evennicer.config.schema import DecodersConfig, GridConfig
 from evennicer.errors import ConfigError, DataError
 from evennicer.geometry import PinholeCamera
 from evennicer.slam.model import (
+    OUTSIDE_RAW,
     FeatureGrids,
     NiceDecoders,
     SceneModel,
@@ -220,13 +221,54 @@ def test_stage_semantics(backend):
     assert g_res[1].abs().sum() > 0
 
 
-def test_outside_points_are_occupied():
+def test_outside_points_are_empty():
+    """Space outside the bound is empty (alpha 0), not a wall a camera could sit inside."""
     m = _tiny_model()
     np.testing.assert_allclose(m.bound[:, 1].numpy(), 1.28, atol=1e-6)  # [0, 1] enlarged to 4 * 0.32
     pts = torch.tensor([[0.5, 0.5, 0.5], [1.3, 0.5, 0.5], [0.5, -0.2, 0.5], [0.5, 0.5, 1.2]])
     raw, _ = m.query(pts, "color")
-    assert raw[0] != 100.0 and raw[3] != 100.0
-    assert torch.all(raw[1:3] == 100.0)
+    assert raw[0] != OUTSIDE_RAW and raw[3] != OUTSIDE_RAW
+    assert torch.all(raw[1:3] == OUTSIDE_RAW) and OUTSIDE_RAW <= -50.0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_grow_keeps_values_in_place_and_extends_the_bound(backend):
+    m = _tiny_model(backend)
+    with torch.no_grad():
+        for _, p in m.grids.items():
+            p.normal_(0, 0.5)
+    pts = torch.rand(200, 3, generator=torch.Generator().manual_seed(3)) * 1.2 + 0.03
+    before = {lv: m.features(pts, lv).clone() for lv in ("middle", "fine", "color")}
+    raw0, rgb0 = m.query(pts, "color")
+    spacing = {lv: m.grids.spacing(lv) for lv in ("middle", "fine", "color")}
+    shapes = {lv: m.grids.shape_of(lv) for lv in ("middle", "fine", "color")}
+    assert m.grids.grow([[-0.5, 1.0], [0.0, 2.0], [0.2, 0.3]])
+    np.testing.assert_allclose(m.bound.numpy(), [[-0.5, 1.28], [0.0, 2.0], [0.0, 1.28]], atol=1e-6)
+    for lv in ("middle", "fine", "color"):
+        np.testing.assert_allclose(m.grids.spacing(lv), spacing[lv], rtol=1e-5)  # spacing kept
+        lb = m.grids.level_bound(lv).numpy()
+        assert np.all(lb[:, 0] <= m.bound[:, 0].numpy() + 1e-6)
+        assert np.all(lb[:, 1] >= m.bound[:, 1].numpy() - 1e-6)
+        nz, ny, nx = m.grids.shape_of(lv)
+        assert nx > shapes[lv][2] and ny > shapes[lv][1] and nz == shapes[lv][0]
+        torch.testing.assert_close(m.features(pts, lv), before[lv], atol=2e-5, rtol=1e-4)
+    raw1, rgb1 = m.query(pts, "color")
+    torch.testing.assert_close(raw1, raw0, atol=1e-4, rtol=1e-4)
+    assert not m.grids.grow([[0.0, 1.0], [0.5, 1.5], [0.2, 0.3]])  # inside already: nothing
+    outside_before = torch.tensor([[-0.3, 1.9, 0.5]])
+    assert m.query(outside_before, "color")[0][0] != OUTSIDE_RAW  # now inside
+
+
+def test_grown_model_state_roundtrip():
+    m = _tiny_model()
+    m.grids.grow([[-1.0, 1.0], [0.0, 1.0], [0.0, 1.0]])
+    state = m.state_dict()
+    m2 = SceneModel.from_state_dict(state, m.grid_cfg, m.dec_cfg)
+    for lv in ("middle", "fine", "color"):
+        assert m2.grids[lv].shape == m.grids[lv].shape
+        torch.testing.assert_close(m2.grids.level_bound(lv), m.grids.level_bound(lv))
+    pts = torch.rand(50, 3) * 0.9
+    torch.testing.assert_close(m2.query(pts, "color")[0], m.query(pts, "color")[0])
 
 
 def test_frozen_context_and_state_roundtrip(tmp_path):
@@ -336,7 +378,7 @@ def test_screened_fine_query():
     assert 0 < int(above.sum()) < len(pts) and seen[0] == int(above.sum())
     torch.testing.assert_close(r_scr[above], r_fine[above], rtol=1e-6, atol=1e-6)
     assert torch.equal(r_scr[~above], r_mid[~above]) and not torch.equal(r_scr, r_fine)
-    assert r_out.item() == 100.0 and torch.all(c_scr == 0)
+    assert r_out.item() == OUTSIDE_RAW and torch.all(c_scr == 0)
     with pytest.raises(ValueError, match="screen"):
         m.query(pts, "color", screen=screen)
 

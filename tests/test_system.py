@@ -108,7 +108,7 @@ def test_resume_gives_the_same_trajectory(tmp_path):
 def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):
     out = tmp_path / "tum"
     args = ["run", "tum/fr1_rpy", "--out", str(out), "--quiet", "--set", f"data.path={tum_slice}"]
-    for s in TINY + ["mapping.every_frame=4", "data.num_frames=5", "grid.bound_frames=3"]:
+    for s in TINY + ["mapping.every_frame=4", "data.num_frames=5"]:
         args += ["--set", s]
     assert cli_main(args) == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -107,15 +107,40 @@ def test_event_only_frame_without_terms_returns_the_guess():
     assert res.ok and res.iters == 0
 
 
-def test_non_finite_loss_is_reported_not_raised():
-    class NaNTerm(QuadraticTerm):
+def test_non_finite_loss_skips_the_step_not_the_run():
+    """A non-finite loss is a bug report (a note naming the term), its step is skipped and the
+    other iterations still optimise; the run goes on."""
+    class NaNOnOddTerm(QuadraticTerm):
         def loss(self, c2w, iteration):
-            return super().loss(c2w, iteration) * float("nan")
+            v = super().loss(c2w, iteration)
+            return v * float("nan") if iteration % 2 == 1 else v
 
     cfg = cfg_for()
     tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
-    res = tr.track(None, None, None, np.eye(4), [NaNTerm([0, 0, 0])], iters=3)
-    assert not res.ok and "non-finite" in res.reason
+    init = np.eye(4)
+    res = tr.track(None, None, None, init, [NaNOnOddTerm([0.05, 0, 0])], iters=20, lr=0.01)
+    assert res.ok and res.skipped == 10
+    assert res.notes and "extra-term loss non-finite in 10 of 20" in res.notes[0]
+    assert np.isfinite(res.c2w).all() and res.c2w[0, 3] > 0.01  # the finite steps moved it
+
+
+def test_rgbd_frame_without_usable_rays_keeps_the_guess():
+    """Every ray outside the bound (or without valid depth): no NaN, the guess is kept and the
+    frame counts as a bad RGB-D frame for the lost detector, not an instant loss."""
+    cfg = cfg_for("tracking.lost_patience=2")
+    tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
+    model = slam_toy.AnalyticScene()
+    h, w = slam_toy.CAMERA.height, slam_toy.CAMERA.width
+    rgb = np.zeros((h, w, 3), np.float32)
+    depth = np.zeros((h, w), np.float32)  # all holes
+    init = np.eye(4)
+    res = tr.track(model, rgb, depth, init, [], iters=3)
+    assert res.ok and res.n_rays == 0 and not np.isfinite(res.loss)
+    np.testing.assert_array_equal(res.c2w, init)
+    assert any("no ray with valid depth" in n for n in res.notes)
+    det = LostDetector(cfg.tracking)
+    assert det.check(res, init, True) is None
+    assert "no ray with valid depth" in det.check(res, init, True)
 
 
 def test_lost_detector_nan_jump_and_depth_residual():

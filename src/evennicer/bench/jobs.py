@@ -91,6 +91,16 @@ def prepare_scene(task: dict) -> dict:
         if rc != 0:
             return {"name": task["name"], "ok": False, "error": f"events failed (exit {rc}): {msg}",
                     "seconds": time.time() - t0}
+    ev_dir = Path(task["events_dir"]) if task.get("events_dir") else None
+    if (task.get("events") and synth is None and task.get("events_config") and ev_dir is not None
+            and not (ev_dir / "event_images.h5").is_file()):
+        cmd = cmds["events"] + ["events", str(ddir), "--out", str(ev_dir), "--grid", "run",
+                                "--config", task["events_config"], "--force",
+                                "--quiet", *task.get("events_args", [])]
+        rc, msg = _call(cmd, log, task.get("timeout"), task.get("threads"))
+        if rc != 0:
+            return {"name": task["name"], "ok": False, "error": f"events failed (exit {rc}): {msg}",
+                    "seconds": time.time() - t0}
     return {"name": task["name"], "ok": True, "error": None, "seconds": time.time() - t0}
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..runs import atomic_write_json, atomic_write_text
 from .jobs import default_commands, make_executor, prepare_scene, run_job, threads_per_job
-from .suite import Job, Suite, dump_suite, expand_jobs
+from .suite import Job, Suite, all_taus, dump_suite, expand_jobs, scene_events_dir
 from .tables import collect, write_outputs
 
 
@@ -67,6 +67,8 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
             ddir = next(j.dataset_dir for j in todo if j.scene == name)
             scene_tasks.append({"name": name, "dataset_dir": ddir, "synth": sc.synth,
                                 "events": needs_events[name], "events_args": list(suite.events_args),
+                                "events_config": sc.events_config,
+                                "events_dir": str(scene_events_dir(bench_dir, sc)),
                                 "commands": cmds,
                                 "log": str(logs / f"scene__{name}.log"), "timeout": timeout,
                                 "threads": threads})
@@ -102,7 +104,7 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
     atomic_write_json(status_path, status)
     rows = collect([j.to_dict() for j in all_jobs])
     files = write_outputs(bench_dir, rows, [s.name for s in suite.scenes], [m.name for m in suite.methods],
-                          list(suite.tau), suite.name, result["failed"])
+                          all_taus(suite), suite.name, result["failed"])
     result["files"] = {k: str(v) for k, v in files.items()}
     result["rows"] = len(rows)
     result["seconds"] = time.time() - t0

@@ -12,12 +12,16 @@ A suite file (bundled ones under ``configs/bench/``)::
         dataset: replica          # reader (default synthetic)
         gt_mesh: "{root}/cull_replica_mesh/room0.ply"
         events_path: null         # given event images; else simulated for synthetic scenes
+        events_config: null       # a real scene: simulate its events on the frames as this run
+                                  # config reads them (`evennicer events --grid run`) into
+                                  # BENCH/events/<scene>/ (the dataset folder is not written)
         set: []                   # overrides for this scene's runs
     methods:
       - name: nice
         config: synthetic/tiny    # bundled run config; may use {scene}
         events: false             # needs events (simulate them for synthetic scenes)
         set: ["events.enabled=false"]
+        tau: null                 # this method's own tau list instead of the suite's
     tau: [1, 5]
     seeds: [0]
     set: []                       # overrides for every run
@@ -51,6 +55,7 @@ class SceneSpec:
     gt_mesh: str | None = None
     events_path: str | None = None
     set: list[str] = dataclasses.field(default_factory=list)
+    events_config: str | None = None
 
 
 @dataclasses.dataclass
@@ -59,6 +64,7 @@ class MethodSpec:
     config: str
     events: bool = False
     set: list[str] = dataclasses.field(default_factory=list)
+    tau: list[int] | None = None
 
 
 @dataclasses.dataclass
@@ -149,7 +155,8 @@ def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
         raise ConfigError(f"{src}: scenes: expected a non-empty list of scenes")
     for i, s in enumerate(raw_scenes):
         key = f"scenes[{i}]"
-        s = _check_keys(src, key, s, ("name", "synth", "path", "dataset", "gt_mesh", "events_path", "set"))
+        s = _check_keys(src, key, s, ("name", "synth", "path", "dataset", "gt_mesh", "events_path", "set",
+                                      "events_config"))
         name = _str(src, f"{key}.name", s.get("name"))
         synth = s.get("synth")
         if synth is not None:
@@ -164,20 +171,24 @@ def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
                                 _str(src, f"{key}.path", s.get("path"), True), ds,
                                 _str(src, f"{key}.gt_mesh", s.get("gt_mesh"), True),
                                 _str(src, f"{key}.events_path", s.get("events_path"), True),
-                                _list(src, f"{key}.set", s.get("set"), str)))
+                                _list(src, f"{key}.set", s.get("set"), str),
+                                _str(src, f"{key}.events_config", s.get("events_config"), True)))
     methods = []
     raw_methods = d.get("methods")
     if not isinstance(raw_methods, list) or not raw_methods:
         raise ConfigError(f"{src}: methods: expected a non-empty list of methods")
     for i, m in enumerate(raw_methods):
         key = f"methods[{i}]"
-        m = _check_keys(src, key, m, ("name", "config", "events", "set"))
+        m = _check_keys(src, key, m, ("name", "config", "events", "set", "tau"))
         ev = m.get("events", False)
         if not isinstance(ev, bool):
             raise ConfigError(f"{src}: {key}.events: expected true or false, got {ev!r}")
+        m_tau = None if m.get("tau") is None else _list(src, f"{key}.tau", m.get("tau"), int)
+        if m_tau is not None and (not m_tau or any(t < 1 for t in m_tau)):
+            raise ConfigError(f"{src}: {key}.tau: expected a non-empty list of integers >= 1, got {m_tau}")
         methods.append(MethodSpec(_str(src, f"{key}.name", m.get("name")), _str(src, f"{key}.config",
                                                                                m.get("config")),
-                                  ev, _list(src, f"{key}.set", m.get("set"), str)))
+                                  ev, _list(src, f"{key}.set", m.get("set"), str), m_tau))
     for what, items in (("scenes", scenes), ("methods", methods)):
         names = [x.name for x in items]
         if len(set(names)) != len(names):
@@ -229,6 +240,21 @@ def scene_dir(suite: Suite, scene: SceneSpec, bench_dir: Path, root: str | None)
     return Path(_fill(scene.path, root=root, scene=scene.name))
 
 
+def scene_events_dir(bench_dir: str | Path, scene: SceneSpec) -> Path:
+    """Where the events of a real scene (``events_config``) are simulated."""
+    return Path(bench_dir) / "events" / scene.name
+
+
+def all_taus(suite: Suite) -> list[int]:
+    """Every tau of the grid, in order of first appearance."""
+    out: list[int] = []
+    for me in suite.methods:
+        for t in me.tau or suite.tau:
+            if t not in out:
+                out.append(t)
+    return out
+
+
 def expand_jobs(suite: Suite, bench_dir: str | Path, root: str | None = None) -> list[Job]:
     """The grid in a fixed order: scene, method, tau, seed."""
     bench_dir = Path(bench_dir)
@@ -237,7 +263,7 @@ def expand_jobs(suite: Suite, bench_dir: str | Path, root: str | None = None) ->
     for sc in suite.scenes:
         ddir = scene_dir(suite, sc, bench_dir, root)
         for me in suite.methods:
-            for tau in suite.tau:
+            for tau in me.tau or suite.tau:
                 for seed in suite.seeds:
                     kw = dict(root=root, scene=sc.name, tau=tau, seed=seed, method=me.name)
                     ov = [_fill(o, **kw) for o in suite.set + me.set + sc.set]
@@ -245,6 +271,8 @@ def expand_jobs(suite: Suite, bench_dir: str | Path, root: str | None = None) ->
                            f"seed={seed}"]
                     if sc.events_path:
                         ov.append(f"data.events_path={_fill(sc.events_path, **kw)}")
+                    elif me.events and sc.synth is None and sc.events_config:
+                        ov.append(f"data.events_path={scene_events_dir(bench_dir, sc) / 'event_images.h5'}")
                     rd = bench_dir / "runs" / sc.name / f"{me.name}_tau{tau}_seed{seed}"
                     jobs.append(Job(sc.name, me.name, tau, seed, str(rd), str(ddir), _fill(me.config, **kw),
                                     ov, [_fill(o, **kw) for o in suite.eval_set], list(suite.eval_args),

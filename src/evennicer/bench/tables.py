@@ -19,13 +19,15 @@ from ..runs import atomic_path, atomic_write_text
 
 COLUMNS = ("scene", "method", "tau", "seed", "status", "failed_at", "frames_processed", "frames_total",
            "ate_rmse_cm", "ate_unaligned_rmse_cm", "depth_l1_cm", "accuracy_cm", "completion_cm",
-           "completion_ratio_pct", "psnr", "ssim", "seconds_per_frame", "run_dir")
+           "completion_ratio_pct", "psnr", "ssim", "rpe_trans_cm", "rpe_rot_deg", "seconds_per_frame",
+           "run_dir")
 MAP_KEYS = (("depth_l1_cm", "Depth L1 [cm]"), ("accuracy_cm", "Acc. [cm]"), ("completion_cm", "Comp. [cm]"),
             ("completion_ratio_pct", "Comp. ratio [%]"))
 
 
 def row_from_metrics(job: dict, metrics: dict) -> dict:
     m, d, r = metrics.get("mesh", {}), metrics.get("depth_l1", {}), metrics.get("render", {})
+    rp = metrics.get("rpe") or {}
     return {
         "scene": job["scene"], "method": job["method"], "tau": job["tau"], "seed": job["seed"],
         "status": metrics.get("status"), "failed_at": metrics.get("failed_at"),
@@ -34,7 +36,8 @@ def row_from_metrics(job: dict, metrics: dict) -> dict:
         "ate_unaligned_rmse_cm": metrics.get("ate_unaligned_rmse_cm"),
         "depth_l1_cm": d.get("depth_l1_cm"), "accuracy_cm": m.get("accuracy_cm"),
         "completion_cm": m.get("completion_cm"), "completion_ratio_pct": m.get("completion_ratio_pct"),
-        "psnr": r.get("psnr"), "ssim": r.get("ssim"), "seconds_per_frame": metrics.get("seconds_per_frame"),
+        "psnr": r.get("psnr"), "ssim": r.get("ssim"), "rpe_trans_cm": rp.get("trans_rmse_cm"),
+        "rpe_rot_deg": rp.get("rot_rmse_deg"), "seconds_per_frame": metrics.get("seconds_per_frame"),
         "run_dir": job["run_dir"],
     }
 
@@ -111,6 +114,37 @@ def table2(rows: list[dict], scenes: list[str], methods: list[str], taus: list[i
     return out
 
 
+def _mean_std(vals: list[float], nd: int = 2) -> str:
+    if not vals:
+        return "-"
+    return f"{np.mean(vals):.{nd}f}" + (f" ± {np.std(vals):.{nd}f}" if len(vals) > 1 else "")
+
+
+def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[int]) -> list[list[str]]:
+    """Per scene, method and tau over seeds: ATE mean ± std and median (completed runs), the
+    completed share and F(n) of the others, RPE (translation cm, rotation deg) and s/frame, all
+    runs (mean ± std)."""
+    out = [["scene", "method", "τ", "completed", "ATE [cm]", "ATE median [cm]", "F(n)",
+            "RPE [cm]", "RPE [deg]", "s/frame"]]
+    for sc in scenes:
+        for me in methods:
+            for tau in taus:
+                sel = [r for r in rows if r["scene"] == sc and r["method"] == me and r["tau"] == tau]
+                if not sel:
+                    continue
+                ok = [r for r in sel if _ok(r)]
+                ate = [r["ate_rmse_cm"] for r in ok if r["ate_rmse_cm"] is not None]
+                fails = ", ".join(f"F({r['failed_at']})" for r in sel if not _ok(r)) or "-"
+
+                def vals(k, rs=sel):
+                    return [r[k] for r in rs if r.get(k) is not None]
+                out.append([sc, me, str(tau), f"{len(ok)}/{len(sel)}", _mean_std(ate),
+                            f"{np.median(ate):.2f}" if ate else "-", fails,
+                            _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
+                            _mean_std(vals("seconds_per_frame"))])
+    return out
+
+
 def markdown(table: list[list[str]]) -> str:
     head, *body = table
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -169,16 +203,19 @@ def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods:
     """results.csv, table1.md/.csv, table2.md/.csv, success_rate.png, summary.md in ``bench_dir``."""
     bench_dir = Path(bench_dir)
     t1, t2 = table1(rows, scenes, methods, taus), table2(rows, scenes, methods, taus)
+    t3 = table3(rows, scenes, methods, taus)
     files = {}
     long = [list(COLUMNS)] + [[r[c] for c in COLUMNS] for r in rows]
     for name, text in (("results.csv", to_csv(long)), ("table1.md", markdown(t1)), ("table1.csv", to_csv(t1)),
-                       ("table2.md", markdown(t2)), ("table2.csv", to_csv(t2))):
+                       ("table2.md", markdown(t2)), ("table2.csv", to_csv(t2)),
+                       ("table3.md", markdown(t3)), ("table3.csv", to_csv(t3))):
         atomic_write_text(bench_dir / name, text)
         files[name] = bench_dir / name
     rates = success_rates(rows, methods, taus)
     files["success_rate.png"] = success_chart(bench_dir / "success_rate.png", rates, taus, title)
     summary = [f"# Benchmark {title}", "", "## Table 1: ATE RMSE [cm] (F(n): lost track after n frames)", "",
                markdown(t1), "## Table 2: mapping (completed runs, mean over seeds)", "", markdown(t2),
+               "## Table 3: tracking per run (mean ± std over seeds)", "", markdown(t3),
                "![success rate](success_rate.png)", ""]
     if failed:
         summary += ["## Failed jobs", ""] + [f"- `{f['id']}`: {f['error']}" for f in failed] + [""]

@@ -37,6 +37,11 @@ def configure(p) -> None:
     p.add_argument("--esim-py", action="store_true",
                    help="with --mode pairs on frame files: reproduce esim_py exactly (uint8 OpenCV "
                         "gray, its shared-buffer refractory quirk) instead of the closed form")
+    p.add_argument("--grid", choices=("sensor", "run"), default="sensor",
+                   help="frame files: sensor = the files' own pixels (default); run = the frames "
+                        "as a run with --config reads them (TUM association, undistortion, crop, "
+                        "camera.resize), e.g. 320x240 for tum/cpu: a quarter of the events and "
+                        "disk, and event images on the run's grid")
     p.add_argument("--png", action="store_true", help="also write the authors' PNG event images")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     add_config_args(p)
@@ -165,6 +170,25 @@ def main(args) -> int:
         h, w = cam.height, cam.width
         it = iter_scene_events(scene, cam, ts, sim, args.mode, supersample=int(meta.get("supersample", 2)))
         kind, source = "synthetic", "scene"
+    elif args.grid == "run":
+        if args.config is None:
+            raise DataError("--grid run: needs --config (the run's config: its camera and data "
+                            "sections say how the frames are read)")
+        import dataclasses
+
+        from ..data import open_dataset
+
+        ds = open_dataset(cfg.camera, dataclasses.replace(cfg.data, path=str(root), start=0,
+                                                          stride=1, num_frames=args.num_frames))
+        ts = np.asarray(ds.timestamps, dtype=np.float64)
+        h, w = ds.camera.height, ds.camera.width
+        kind = cfg.data.dataset
+
+        def frame(i: int) -> np.ndarray:  # the reader's float RGB is uint8 / 255: undo it exactly
+            return np.rint(ds[i].rgb * 255.0).astype(np.uint8)
+
+        it = iter_frames_events(frame, ts, sim, args.mode, esim_py=args.esim_py)
+        source = "frames"
     else:
         files, ts, kind = _frame_list(root)
         files, ts = files[: args.num_frames], ts[: args.num_frames]
@@ -183,6 +207,8 @@ def main(args) -> int:
     n = len(ts)
     attrs = sampling_attrs(sim, args.mode, source, esim_py=args.esim_py)
     attrs["dataset"] = str(root)
+    if args.grid == "run" and scene is None:
+        attrs["frame_grid"] = "prepared"  # attach_events uses these images as they are
     preview_ids = [0]
     if n > 1:
         preview_ids = sorted({int(round(k)) for k in np.linspace(1, n - 1, min(4, n - 1))})

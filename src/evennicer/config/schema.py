@@ -58,9 +58,11 @@ class DataConfig:
 
 @dataclass
 class GridConfig:
-    bound: list[list[float]] | None = opt(None, doc="[[x0,x1],[y0,y1],[z0,z1]] m; None = estimate")
-    bound_margin: float = opt(0.3, lo=0.0, doc="margin added to an estimated bound, m")
-    bound_frames: int = opt(10, lo=1, doc="depth frames used to estimate the bound")
+    bound: list[list[float]] | None = opt(None, doc="[[x0,x1],[y0,y1],[z0,z1]] m, used as given; "
+                                          "None = estimated from frame 0's depth, then grown "
+                                          "to cover every mapped frame's depth")
+    bound_margin: float = opt(0.3, lo=0.0, doc="margin added around the depth points when the "
+                                               "bound is estimated or grown, m")
     bound_divisible: float = opt(0.32, lo=0.0)
     middle: float = opt(0.32, lo=0.0)
     fine: float = opt(0.16, lo=0.0)

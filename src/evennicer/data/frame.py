@@ -64,6 +64,7 @@ class Dataset:
         self.camera = cam
         self.timestamps: np.ndarray = np.zeros(0)
         self.poses: np.ndarray | None = None  # (N, 4, 4) GT c2w or None
+        self.frame_ids: np.ndarray | None = None  # (N,) positions in the raw frame list
         self.event_source: Callable[[int], np.ndarray | None] | None = None
 
     def __len__(self) -> int:
@@ -85,6 +86,29 @@ class Dataset:
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         return (np.ascontiguousarray(rgb, dtype=np.float32) / 255.0).astype(np.float32), \
             np.ascontiguousarray(depth, dtype=np.float32)
+
+    def prepare_events(self, counts: np.ndarray) -> np.ndarray:
+        """Event counts (2, H_raw, W_raw) of the raw sensor grid -> (2, h, w) on the frames' grid,
+        through the frames' own steps: undistortion (nearest pixel, as depth), crop, and an area
+        *mean* when resized, so a value stays a count per sensor pixel at any ``camera.resize``
+        (a sum would multiply it by the area ratio). Integer counts stay int32 when neither
+        undistortion nor resizing applies, else float32."""
+        c = np.asarray(counts)
+        if self._maps is None and not self.crop_edge and not self.resize:
+            return c
+        img = np.ascontiguousarray(c.transpose(1, 2, 0), dtype=np.float32)  # (H, W, 2)
+        if self._maps is not None:
+            img = cv2.remap(img, *self._maps, cv2.INTER_NEAREST)
+        e = self.crop_edge
+        if e:
+            img = img[e:-e, e:-e]
+        if self.resize:
+            h, w = self.resize
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        out = np.ascontiguousarray(img.transpose(2, 0, 1))
+        if self._maps is None and not self.resize and np.issubdtype(c.dtype, np.integer):
+            return out.astype(np.int32)
+        return out
 
     def __getitem__(self, i: int) -> Frame:
         if not -len(self) <= i < len(self):

@@ -65,6 +65,7 @@ class TUMDataset(Dataset):
         self.depth_files = [root / depth[dmatch[i]][1] for i in keep]
         super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize)
         self.timestamps = rgb_t[keep]
+        self.frame_ids = np.asarray(keep, dtype=np.int64)  # rows of rgb.txt
         self.poses = None if gt_T is None else gt_T[[gmatch[i] for i in keep]]
 
     def _load(self, i: int):

@@ -141,24 +141,15 @@ def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
     try:
         import torch
 
-        from ..data import SparseRGBD
         from ..device import select_device
-        from ..slam.checkpoint import load_latest
-        from ..slam.mapper import init_online_geometry
-        from ..slam.model import SceneModel
+        from ..slam.checkpoint import load_latest, load_scene_model
         from ..slam.render import render_image
-        from ..slam.system import make_model, resolve_bound
     except ImportError as e:  # the SLAM layer is optional for eval
         return None, f"SLAM renderer unavailable ({e})"
     cfg = run.config
     try:
         ck = load_latest(run.root / "ckpt")
-        device = select_device(cfg.device)
-        bound = resolve_bound(cfg, ds, SparseRGBD(ds, cfg.events.rgbd_every))
-        model = make_model(SceneModel, cfg, bound, device)
-        if cfg.decoders.geometry == "online":
-            init_online_geometry(model)
-        model.load_state_dict(ck["model"])
+        model = load_scene_model(cfg, ck, select_device(cfg.device))
     except EvennicerError as e:
         return None, f"cannot load the checkpoint ({e})"
     except (KeyError, RuntimeError) as e:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..runs import atomic_path
-from .images import area_sum, integrate
+from .images import integrate
 from .simulator import Events
 
 H5_SUFFIXES = (".h5", ".hdf5", ".hdf")
@@ -496,11 +496,19 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
 
     ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file
     (integrated over (t_{i-1}, t_i] between the dataset's timestamps); default
-    ``dataset.root / "events" / "event_images.h5"``. Event images are per raw frame; a dataset
-    that skips frames (``frame_ids`` with start/stride) gets the sum over the skipped intervals.
-    Frame 0 of the dataset gets zeros. If the dataset crops (``crop_edge``) or resizes, the events
-    are cropped the same way and area-summed to the frame size (int32 for integer factors, float32
-    counts otherwise). Lens undistortion is not applied to events."""
+    ``dataset.root / "events" / "event_images.h5"``.
+
+    Frames and events are matched by time, never by position: an ``event_images.h5`` with
+    timestamps is looked up by each frame's timestamp (a frame without an event image within
+    1 ms is an error), so frames the dataset drops (TUM's association, start/stride) get the
+    sum over every event image since the previous kept frame. PNGs carry no time and follow the
+    dataset's ``frame_ids`` (positions in its raw frame list). Frame 0 gets zeros.
+
+    Event images at the sensor's raw size go through the frames' own preparation
+    (``Dataset.prepare_events``: undistortion, crop, area *mean* to the frame grid, so that a
+    value stays a count per sensor pixel whatever ``camera.resize``); images that
+    ``evennicer events`` simulated on the prepared frames (``frame_grid = "prepared"`` in the
+    file) are used as they are."""
     root = getattr(dataset, "root", None)
     if path is None:
         if root is None:
@@ -509,12 +517,16 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     path = Path(path)
     raw = dataset.raw_camera
     raw_hw = (int(raw.height), int(raw.width))
+    out_hw = (int(dataset.camera.height), int(dataset.camera.width))
     n = len(dataset)
-    frame_ids = np.asarray(getattr(dataset, "frame_ids", np.arange(n)), dtype=np.int64)
+    ts = np.asarray(dataset.timestamps, dtype=np.float64)
+    src_hw = raw_hw
+    prepared = False
 
     if path.is_dir():
         files = list_event_pngs(path)
-        need = int(frame_ids.max()) if n else 0
+        raw_ids = _frame_ids(dataset)
+        need = int(raw_ids.max()) if n else 0
         if len(files) < need:
             raise DataError(f"{path}: {len(files)} event PNGs, expected at least {need} "
                             "(one per frame pair)")
@@ -525,39 +537,68 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
         raw_source = "png"
     elif path.suffix.lower() in H5_SUFFIXES and _is_event_images_h5(path):
         imgs = EventImages(path)
-        need = int(frame_ids.max()) + 1 if n else 0
-        if len(imgs) < need:
-            raise DataError(f"{path}: {len(imgs)} event images, expected at least {need} (one per frame)")
+        prepared = imgs.attrs.get("frame_grid") == "prepared"
+        src_hw = out_hw if prepared else raw_hw
+        if imgs.timestamps is not None and len(imgs.timestamps) == len(imgs):
+            raw_ids = match_timestamps(imgs.timestamps, ts, path)
+        else:
+            raw_ids = _frame_ids(dataset)
+            need = int(raw_ids.max()) + 1 if n else 0
+            if len(imgs) < need:
+                raise DataError(f"{path}: {len(imgs)} event images, expected at least {need} "
+                                "(one per frame)")
         get_raw = imgs.__getitem__
         raw_source = "h5"
     else:
         ev = read_events(path, height=raw_hw[0], width=raw_hw[1])
-        ts = np.asarray(dataset.timestamps, dtype=np.float64)
         raw_source = "raw"
 
-    def crop_resize(c: np.ndarray) -> np.ndarray:
-        if c.shape[-2:] != raw_hw:
-            raise DataError(f"{path}: event images are {c.shape[-1]}x{c.shape[-2]}, the dataset's raw "
-                            f"frames are {raw_hw[1]}x{raw_hw[0]}")
-        e = int(getattr(dataset, "crop_edge", 0) or 0)
-        if e:
-            c = c[:, e:-e, e:-e]
-        h, w = int(dataset.camera.height), int(dataset.camera.width)
-        if c.shape[-2:] != (h, w):
-            c = area_sum(c, h, w)
-        return c
+    def prepare(c: np.ndarray) -> np.ndarray:
+        if c.shape[-2:] != src_hw:
+            what = "the prepared frames" if prepared else "the dataset's raw frames"
+            raise DataError(f"{path}: event images are {c.shape[-1]}x{c.shape[-2]}, {what} are "
+                            f"{src_hw[1]}x{src_hw[0]}")
+        return c if prepared else dataset.prepare_events(c)
 
     def source(i: int) -> np.ndarray:
         if i == 0:
-            return np.zeros((2, int(dataset.camera.height), int(dataset.camera.width)), np.int32)
+            return np.zeros((2, *out_hw), np.int32)
         if raw_source == "raw":
             c = integrate(ev.x, ev.y, ev.t, ev.p, ts[i - 1], ts[i], raw_hw[0], raw_hw[1], right=True)
         else:
-            c = _sum_raw(get_raw, int(frame_ids[i - 1]), int(frame_ids[i]), raw_hw)
-        return crop_resize(c)
+            c = _sum_raw(get_raw, int(raw_ids[i - 1]), int(raw_ids[i]), src_hw)
+        return prepare(c)
 
     dataset.event_source = source
     return dataset
+
+
+def _frame_ids(dataset) -> np.ndarray:
+    ids = dataset.frame_ids
+    return np.arange(len(dataset), dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
+
+
+def match_timestamps(image_ts: np.ndarray, frame_ts: np.ndarray, path: Path | str,
+                     tol: float = 1e-3) -> np.ndarray:
+    """Position (N,) int64 in ``image_ts`` (M,) of each frame time ``frame_ts`` (N,), seconds:
+    the nearest event image, which must lie within ``tol``; else a one-line DataError."""
+    image_ts = np.asarray(image_ts, dtype=np.float64)
+    frame_ts = np.asarray(frame_ts, dtype=np.float64)
+    if len(image_ts) == 0:
+        raise DataError(f"{path}: no event images")
+    order = np.argsort(image_ts, kind="stable")
+    srt = image_ts[order]
+    j = np.clip(np.searchsorted(srt, frame_ts), 1, len(srt) - 1) if len(srt) > 1 else \
+        np.zeros(len(frame_ts), np.int64)
+    if len(srt) > 1:
+        j = np.where(np.abs(srt[j - 1] - frame_ts) <= np.abs(srt[j] - frame_ts), j - 1, j)
+    bad = np.flatnonzero(np.abs(srt[j] - frame_ts) > tol)
+    if bad.size:
+        k = int(bad[0])
+        raise DataError(f"{path}: no event image at the time of frame {k} (t = {frame_ts[k]:.6f} s; "
+                        f"{bad.size} frames unmatched within {tol * 1e3:g} ms); were the events "
+                        "simulated from this dataset's frames?")
+    return order[j].astype(np.int64)
 
 
 def _is_event_images_h5(path: Path) -> bool:

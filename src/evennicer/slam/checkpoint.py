@@ -56,3 +56,16 @@ def load_latest(folder: str | Path) -> dict[str, Any]:
         return torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling problem is a bad file
         raise RunError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from None
+
+
+def load_scene_model(cfg, ck: dict[str, Any], device: torch.device | str = "cpu"):
+    """The scene model saved in checkpoint ``ck`` (from :func:`load_latest`), built for ``cfg``
+    (the run's config): its bound and grid shapes come from the checkpoint, so a run whose
+    grids grew loads as it ended. Raises KeyError / RuntimeError when ``ck`` does not match."""
+    from .model import SceneModel
+    from .system import make_model
+
+    state = ck["model"]
+    model = make_model(SceneModel, cfg, state["grids.bound"].double().numpy(), device)
+    model.load_state_dict(state)
+    return model

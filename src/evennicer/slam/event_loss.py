@@ -204,7 +204,8 @@ def accumulation_window(t: int, tau: int) -> range:
 
 
 class EventWindow:
-    """Running Σ E_k for the current window, as the original keeps it (§7.2), in int32.
+    """Running Σ E_k for the current window, as the original keeps it (§7.2), in int32 (float32
+    for resampled counts, see ``Dataset.prepare_events``).
 
     ``add(t, events)`` before tracking frame t; ``end_frame(t, rgb)`` after it: on t % τ == 0
     the reference becomes frame t and the sum is reset. While tracking t, ``acc`` holds
@@ -222,7 +223,8 @@ class EventWindow:
 
     def add(self, t: int, events: np.ndarray | None) -> None:
         if events is not None:
-            e = np.asarray(events, dtype=np.int32)
+            e = np.asarray(events)
+            e = e.astype(np.int32 if np.issubdtype(e.dtype, np.integer) else np.float32)
             self.acc = e.copy() if self.acc is None else self.acc + e
         self.last = t
 

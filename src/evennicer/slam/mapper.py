@@ -235,8 +235,13 @@ class Mapper:
         grids = model_grids(model)
         decs = model_decoder_params(model)
         groups = []
-        for name in STAGES:
-            groups.append({"params": [grids[name]], "lr": 0.0, "name": name})
+        masks = self._frustum_masks(model, cur_c2w, cur_depth) if frustum else None
+        # frustum selection: the grids' Adam runs on the selected nodes only (RowAdam); with a
+        # fresh Adam per call that is the same update as a dense Adam on masked gradients
+        row_adams = {name: RowAdam(grids[name], masks[name]) for name in STAGES} if frustum else {}
+        if not frustum:
+            for name in STAGES:
+                groups.append({"params": [grids[name]], "lr": 0.0, "name": name})
         if color_decoder:
             groups.append({"params": decs["color"], "lr": 0.0, "name": "color_decoder"})
         if geometry:
@@ -245,10 +250,9 @@ class Mapper:
         ba_params = [p for p in cam_params if p is not None]
         if ba_params:
             groups.append({"params": ba_params, "lr": 0.0, "name": "camera"})
-        trainable = [p for g in groups for p in g["params"]]
+        trainable = [p for g in groups for p in g["params"]] + [grids[n] for n in row_adams]
         saved_flags = set_trainable(model, trainable)
-        masks = self._frustum_masks(model, cur_c2w, cur_depth) if frustum else None
-        opt = torch.optim.Adam(groups)
+        opt = torch.optim.Adam(groups) if groups else None
         bound_t = torch.as_tensor(model_bound(model), dtype=torch.float32, device=dev)
         schedule = stage_schedule(iters, middle_ratio, fine_ratio)
         try:
@@ -256,9 +260,12 @@ class Mapper:
                 lrs = stage_lrs(stage, cfg, lr_factor)
                 lrs.update(geometry_decoder_lrs(stage, self.dec_cfg.lr, lr_factor, geometry))
                 lrs["camera"] = cfg.ba_cam_lr if stage == "color" else 0.0
-                for g in opt.param_groups:
-                    g["lr"] = lrs[g["name"]]
-                opt.zero_grad(set_to_none=True)
+                if opt is not None:
+                    for g in opt.param_groups:
+                        g["lr"] = lrs[g["name"]]
+                    opt.zero_grad(set_to_none=True)
+                for name in row_adams:
+                    grids[name].grad = None
                 os_, ds_, gd_, gc_ = [], [], [], []
                 for k in range(len(frames)):
                     idx = torch.randint(0, h * w, (n_pix,), generator=self.gen).to(dev)
@@ -287,12 +294,10 @@ class Mapper:
                 if not torch.isfinite(loss):
                     continue
                 loss.backward()
-                if masks is not None:
-                    for name in STAGES:
-                        gr = grids[name].grad
-                        if gr is not None:
-                            gr.mul_(masks[name])
-                opt.step()
+                for name, ra in row_adams.items():
+                    ra.step(lrs[name])
+                if opt is not None:
+                    opt.step()
                 self.last_loss = float(loss.detach())
         finally:
             restore_trainable(model, saved_flags)
@@ -351,8 +356,44 @@ def grid_node_positions(model, name: str) -> np.ndarray:
 
 
 def grid_mask_tensor(g: torch.Tensor, m_zyx: np.ndarray) -> torch.Tensor:
-    """(nz, ny, nx) bool -> a float mask broadcastable to ``g`` (nz, ny, nx, C)."""
-    return torch.as_tensor(m_zyx, dtype=g.dtype, device=g.device)[..., None]
+    """(nz, ny, nx) bool -> (M,) int64 indices of the selected nodes in ``g.view(-1, C)``."""
+    return torch.as_tensor(np.flatnonzero(np.asarray(m_zyx).reshape(-1)), device=g.device)
+
+
+class RowAdam:
+    """Adam (torch's defaults: betas 0.9 / 0.999, eps 1e-8, no weight decay) on the rows ``idx``
+    (M,) of a grid ``g`` (nz, ny, nx, C) seen as (nodes, C); the other rows are never touched.
+
+    Element for element the arithmetic of ``torch.optim.Adam``'s single-tensor step, so on the
+    selected rows it gives the same bits as a dense Adam whose gradient is zero elsewhere (there
+    a fresh dense Adam's moments stay zero and its update is exactly zero), at the cost of the
+    selected rows instead of the whole grid. A step without a gradient (the grid took no part in
+    the loss) changes nothing, as in torch."""
+
+    def __init__(self, g: torch.Tensor, idx: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.g, self.idx = g, idx
+        self.b1, self.b2 = betas
+        self.eps = eps
+        c = g.shape[-1]
+        self.m = torch.zeros((idx.numel(), c), dtype=g.dtype, device=g.device)
+        self.v = torch.zeros_like(self.m)
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self, lr: float) -> None:
+        if self.g.grad is None or self.idx.numel() == 0:
+            return
+        c = self.g.shape[-1]
+        grad = self.g.grad.reshape(-1, c).index_select(0, self.idx)
+        self.t += 1
+        self.m.lerp_(grad, 1 - self.b1)
+        self.v.mul_(self.b2).addcmul_(grad, grad, value=1 - self.b2)
+        bc1 = 1 - self.b1 ** self.t
+        bc2_sqrt = (1 - self.b2 ** self.t) ** 0.5
+        denom = (self.v.sqrt() / bc2_sqrt).add_(self.eps)
+        rows = self.g.data.reshape(-1, c)
+        upd = rows.index_select(0, self.idx).addcdiv_(self.m, denom, value=-(lr / bc1))
+        rows.index_copy_(0, self.idx, upd)
 
 
 def set_trainable(model, trainable: list[torch.Tensor]) -> dict[int, bool]:

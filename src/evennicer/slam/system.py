@@ -109,27 +109,45 @@ def is_mapping_frame(t: int, cfg: Config, first: bool) -> bool:
     return (t // tau) % k == 0
 
 
-def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> np.ndarray:
-    """grid.bound, else the synthetic dataset's bound, else estimated from the first RGB-D
-    frames (with their GT poses when known; frame 0's pose defines the world frame)."""
+def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> tuple[np.ndarray, bool]:
+    """(bound (3, 2) float64, grows). grid.bound, else the synthetic dataset's bound: used as
+    given. Else estimated from frame 0's depth at its pose (GT when known, else identity: it
+    defines the world frame) plus ``grid.bound_margin``, and ``grows`` is True: the grids then
+    grow with every mapped frame's depth (:meth:`SLAM.grow_bound`). Frame 0 is the only frame
+    whose pose is known before tracking, so no later frame's ground truth enters."""
     from .model.grids import estimate_bound, scene_bound
 
     raw = cfg.grid.bound
     if raw is None:
         raw = getattr(base_dataset, "bound", None)
-    if raw is None:
-        depths, poses = [], []
-        for t in range(0, len(ds), ds.tau):
-            if len(depths) >= cfg.grid.bound_frames:
-                break
-            f = ds.rgbd(t)
-            pose = f.c2w if f.c2w is not None else (np.eye(4) if t == 0 else None)
-            if pose is None:
-                break
-            depths.append(f.depth)
-            poses.append(pose)
-        raw = estimate_bound(depths, poses, ds.camera, cfg.grid.bound_margin)
-    return scene_bound(cfg.grid, raw).double().numpy()
+    grows = raw is None
+    if grows:
+        f = ds.rgbd(0)
+        pose = f.c2w if f.c2w is not None else np.eye(4)
+        raw = estimate_bound([f.depth], [pose], ds.camera, cfg.grid.bound_margin)
+    return scene_bound(cfg.grid, raw).double().numpy(), grows
+
+
+def format_bound(b: np.ndarray) -> str:
+    return "[" + ", ".join(f"[{lo:.2f}, {hi:.2f}]" for lo, hi in np.asarray(b).reshape(3, 2)) + "]"
+
+
+FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays")
+
+
+def write_frames_csv(path: Path, records: list[dict]) -> None:
+    """``frames.csv``: one row per processed frame, columns :data:`FRAME_COLUMNS` (losses at the
+    chosen pose; empty where not computed, e.g. frame 0)."""
+    from ..runs import atomic_write_text
+
+    def cell(v) -> str:
+        if v is None or (isinstance(v, float) and not np.isfinite(v)):
+            return ""
+        return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+    lines = [",".join(FRAME_COLUMNS)]
+    lines += [",".join(cell(r.get(c)) for c in FRAME_COLUMNS) for r in records]
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 @dataclass
@@ -149,6 +167,7 @@ class RunState:
     fail_reason: str = ""
     seconds: float = 0.0
     refined: bool = False
+    records: list[dict] = field(default_factory=list)  # frames.csv rows
 
 
 class SLAM:
@@ -164,7 +183,7 @@ class SLAM:
         self.device = device
         self.run_dir = run_dir
         self.camera = dataset.camera
-        self.bound = resolve_bound(cfg, dataset, self.ds)
+        self.bound, self.grows = resolve_bound(cfg, dataset, self.ds)
         self.model = make_model(SceneModel, cfg, self.bound, device)
         if cfg.decoders.geometry == "online":
             init_online_geometry(self.model)
@@ -194,7 +213,8 @@ class SLAM:
         }
 
     def load_state_dict(self, ck: dict) -> None:
-        self.model.load_state_dict(ck["model"])
+        self.model.load_state_dict(ck["model"])  # a grown model's grids keep their saved shapes
+        self.bound = self.model.bound.detach().cpu().double().numpy()
         run = dict(ck["run"])
         run["keyframes"] = [Keyframe(**k) for k in ck["keyframes"]]
         if run.get("ref") is not None:
@@ -211,6 +231,7 @@ class SLAM:
         if self.run_dir is None:
             return
         save_checkpoint(self.run_dir.path("ckpt"), len(self.state.frame_ids), self.state_dict())
+        write_frames_csv(self.run_dir.path("frames.csv"), self.state.records)
         self.run_dir.log(f"checkpoint after {len(self.state.frame_ids)} frames "
                          f"(frame {self.state.frame_ids[-1] if self.state.frame_ids else -1})")
 
@@ -277,6 +298,7 @@ class SLAM:
         frame = self.ds[t]
         rgbd = self.ds.is_rgbd(t)
         gt = frame.c2w
+        record = {"frame": t, "timestamp": float(frame.timestamp), "rgbd": int(rgbd), "iters": 0}
         if first or cfg.tracking.gt_camera:
             c2w = np.array(gt if gt is not None else np.eye(4), dtype=np.float64)
             self.last_loss = float("nan")
@@ -299,11 +321,17 @@ class SLAM:
                                      frame.depth if rgbd else None, init, self.terms,
                                      iters=iters, lr=lr, trans_lr_factor=tf)
             self.last_loss = res.loss
+            record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
+                          event_loss=res.extra_loss, n_rays=res.n_rays)
+            if self.run_dir is not None:
+                for note in res.notes:
+                    self.run_dir.log(f"frame {t}: {note}")
             reason = self.lost.check(res, s.est[-1], rgbd)
             if reason is not None:
                 s.status = "lost"
                 s.failed_at = len(s.frame_ids)
                 s.fail_reason = f"frame {t}: {reason}"
+                s.records.append(record)
                 if self.run_dir is not None:
                     self.run_dir.log(f"lost tracking at frame {t} after {len(s.frame_ids)} frames: "
                                      f"{reason}")
@@ -311,6 +339,8 @@ class SLAM:
             c2w = res.c2w
         if is_mapping_frame(t, cfg, first):
             f = self.ds.rgbd(t)
+            if self.grows:
+                self.grow_bound(t, f.depth, c2w)
             c2w = self.mapper.map_frame(self.model, f.rgb, f.depth, c2w, s.keyframes, first=first)
             s.last_mapped = t
             if keyframe_due(t, s.keyframes, cfg.mapping.keyframe_every):
@@ -321,11 +351,25 @@ class SLAM:
         for term in self.terms:
             if hasattr(term, "end_frame"):
                 term.end_frame(frame, c2w)
+        s.records.append(record)
         s.frame_ids.append(t)
         s.est.append(np.array(c2w, dtype=np.float64))
         s.gt.append(None if gt is None else np.array(gt, dtype=np.float64))
         s.rgbd.append(bool(rgbd))
         return True
+
+    def grow_bound(self, t: int, depth: np.ndarray, c2w: np.ndarray) -> None:
+        """Grow the grids to cover this frame's depth (at its estimated pose) with the margin."""
+        from .model.grids import estimate_bound
+
+        try:
+            want = estimate_bound([depth], [c2w], self.camera, self.cfg.grid.bound_margin)
+        except ConfigError:  # no valid depth in this frame: nothing to cover
+            return
+        if self.model.grids.grow(want):
+            self.bound = self.model.bound.detach().cpu().double().numpy()
+            if self.run_dir is not None:
+                self.run_dir.log(f"frame {t}: grid bound grown to {format_bound(self.bound)}")
 
     def refine(self) -> None:
         s = self.state
@@ -357,7 +401,7 @@ class SLAM:
                 s.seconds = time.perf_counter() - t0
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(loss=f"{self.last_loss:.3g}", map=f"{self.mapper.last_loss:.3g}")
+                    bar.set_postfix(loss=_short(self.last_loss), map=_short(self.mapper.last_loss))
                 if not ok:
                     break
                 n = len(s.frame_ids)
@@ -394,6 +438,8 @@ class SLAM:
             "device": str(self.device),
             "keyframes": len(s.keyframes),
             "mapping_calls": self.mapper.calls,
+            "bound": np.asarray(self.bound).round(4).tolist(),
+            "bound_source": "estimated, grown with the map" if self.grows else "given",
         }
 
     def trajectory(self) -> dict[str, np.ndarray]:
@@ -431,6 +477,7 @@ class SLAM:
             except Exception as e:  # noqa: BLE001 - a failed mesh must not lose the trajectory
                 rd.log(f"mesh extraction failed: {type(e).__name__}: {e}")
                 summary["mesh"] = None
+        write_frames_csv(rd.path("frames.csv"), self.state.records)
         rd.write_json("summary.json", summary)
         rd.log(f"end: {summary['status']}, {summary['frames_processed']}/{summary['frames_total']} "
                f"frames, {summary['seconds']:.1f} s")
@@ -445,6 +492,10 @@ class SLAM:
         mesh = extract_mesh(self.model, self.bound, self.cfg.output.mesh_resolution,
                             poses=s.est, camera=self.camera)
         write_ply(mesh, path)
+
+
+def _short(v: float) -> str:
+    return f"{v:.3g}" if np.isfinite(v) else "-"
 
 
 def make_model(cls, cfg: Config, bound: np.ndarray, device: torch.device):
@@ -462,9 +513,13 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
     if resume:
         slam.resume()
     else:
-        run_dir.write_text("config.yaml", dump_yaml(cfg))
+        how = ("estimated from frame 0's depth, grows with the map (log.txt, summary.json)"
+               if slam.grows else "given")
+        run_dir.write_text("config.yaml", dump_yaml(cfg) +
+                           f"# grid.bound in use at the start: {format_bound(slam.bound)} ({how})\n")
         run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
-                    f"{len(slam.schedule)} frames, device {device}")
+                    f"{len(slam.schedule)} frames, device {device}, bound {format_bound(slam.bound)} "
+                    f"({how})")
     summary = slam.run(progress=progress, stop_after=stop_after)
     if summary.get("status") == "stopped":
         return summary

@@ -43,7 +43,7 @@ EvenNICER chooses by event loss, §7.4). ``ReferenceFrame`` is the latest RGB-D 
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -68,7 +68,9 @@ class ReferenceFrame:
 class TrackResult:
     """c2w (4, 4) float64 best pose; loss: its loss; depth_residual: median |D - D_hat| at it
     (m, NaN on frames without RGB-D); n_rays: rays used; ok / reason: tracking failure flags
-    (non-finite values, no rays); iters: iterations run."""
+    (a non-finite pose); iters: iterations run; rgbd_loss / extra_loss: the RGB-D term and the
+    sum of the extra terms at the best pose (NaN when absent); skipped: iterations whose loss
+    was not finite (their step was skipped; ``notes`` says which term)."""
 
     c2w: np.ndarray
     loss: float
@@ -77,6 +79,10 @@ class TrackResult:
     ok: bool = True
     reason: str = ""
     iters: int = 0
+    rgbd_loss: float = float("nan")
+    extra_loss: float = float("nan")
+    skipped: int = 0
+    notes: list[str] = field(default_factory=list)
 
 
 class PoseParam:
@@ -228,29 +234,31 @@ class Tracker:
             return self._optimise(init_c2w, rgbd_f, extra_terms, n_iters,
                                   self.cfg.lr if lr is None else lr, trans_lr_factor)
 
-    def _evaluate(self, c2w: torch.Tensor, rgbd_f, terms: list, it: int):
-        """Total loss, selection loss, depth residual, ray count (or None when no rays)."""
-        total = None
-        resid = float("nan")
-        n = 0
-        rgbd_sel = None
+    def _evaluate(self, c2w: torch.Tensor, rgbd_f, terms: list, it: int) -> _Eval | None:
+        """The loss at ``c2w`` and its parts; None when no term has anything to measure (no
+        RGB-D ray with valid depth inside the bound, and no extra term)."""
+        ev = _Eval()
         if rgbd_f is not None:
             lo = rgbd_f(c2w)
-            if lo is None:
-                return None
-            total = lo.loss
-            resid, n = lo.depth_residual, lo.n_used
-            if self.cfg.best_pose_metric == "residual":
-                rgbd_sel = torch.tensor(lo.select)
-        sel = None
+            if lo is not None and lo.n_used > 0:
+                ev.total = ev.rgbd = lo.loss
+                ev.resid, ev.n = lo.depth_residual, lo.n_used
+                if self.cfg.best_pose_metric == "residual":
+                    ev.sel = torch.tensor(lo.select)
+        if ev.total is None and not terms:
+            return None
+        term_sel = None
         for term in terms:
             t = term.loss(c2w, it)
-            total = t if total is None else total + t
+            ev.extra = t if ev.extra is None else ev.extra + t
+            ev.total = t if ev.total is None else ev.total + t
             if getattr(term, "select_by_term", False):
-                sel = t if sel is None else sel + t
-        if sel is None:
-            sel = rgbd_sel if rgbd_sel is not None else total
-        return total, sel, resid, n
+                term_sel = t if term_sel is None else term_sel + t
+        if term_sel is not None:
+            ev.sel = term_sel
+        elif ev.sel is None:
+            ev.sel = ev.total
+        return ev
 
     def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr, trans_lr_factor=1.0
                   ) -> TrackResult:
@@ -260,52 +268,91 @@ class Tracker:
                                 {"params": [pose.trans], "lr": lr * trans_lr_factor}])
         best = pose.snapshot()
         best_sel = float("inf")
-        best_loss, best_resid, best_n = float("nan"), float("nan"), 0
+        best_ev: _Eval | None = None
         pre = cfg.best_pose == "pre_step"
         any_rays = False
+        skipped: dict[str, int] = {}
+
+        def finite(ev: _Eval) -> bool:
+            bad = ev.non_finite()
+            if bad:
+                skipped[bad] = skipped.get(bad, 0) + 1
+            return not bad
+
         for it in range(n_iters):
             opt.zero_grad(set_to_none=True)
             ev = self._evaluate(pose.c2w(), rgbd_f, terms, it)
             if ev is None:
                 continue
             any_rays = True
-            total, sel, resid, n = ev
-            sel_v = float(sel.detach())
-            if not np.isfinite(sel_v) or not torch.isfinite(total):
-                return TrackResult(pose.matrix(best), float("nan"), float("nan"), n, False,
-                                   "non-finite loss", it + 1)
+            if not finite(ev):
+                continue  # a bug, not the data's fault: skip the step, keep the run (noted)
+            sel_v = float(ev.sel.detach())
             if pre and sel_v < best_sel:
-                best, best_sel, best_loss, best_resid, best_n = \
-                    pose.snapshot(), sel_v, float(total.detach()), resid, n
-            total.backward()
+                best, best_sel, best_ev = pose.snapshot(), sel_v, ev.detached()
+            ev.total.backward()
+            if not all(torch.isfinite(p.grad).all() for p in pose.params() if p.grad is not None):
+                skipped["gradient"] = skipped.get("gradient", 0) + 1
+                continue
             opt.step()
             if not pre and sel_v < best_sel:
-                best, best_sel, best_loss, best_resid, best_n = \
-                    pose.snapshot(), sel_v, float(total.detach()), resid, n
+                best, best_sel, best_ev = pose.snapshot(), sel_v, ev.detached()
         if pre and n_iters > 0:
             with torch.no_grad():
                 ev = self._evaluate(pose.c2w(), rgbd_f, terms, n_iters)
             if ev is not None:
                 any_rays = True
-                total, sel, resid, n = ev
-                sel_v = float(sel)
-                if np.isfinite(sel_v) and sel_v < best_sel:
-                    best, best_sel, best_loss, best_resid, best_n = \
-                        pose.snapshot(), sel_v, float(total), resid, n
+                if finite(ev) and float(ev.sel) < best_sel:
+                    best, best_sel, best_ev = pose.snapshot(), float(ev.sel), ev.detached()
         T = pose.matrix(best)
-        if not np.isfinite(T).all():
-            return TrackResult(T, best_loss, best_resid, best_n, False, "non-finite pose", n_iters)
+        notes = [f"{k} non-finite in {v} of {n_iters} iterations (steps skipped)"
+                 for k, v in skipped.items()]
         if n_iters > 0 and not any_rays:
-            return TrackResult(T, best_loss, best_resid, 0, False, "no rays inside the bound",
-                               n_iters)
-        return TrackResult(T, best_loss, best_resid, best_n, True, "", n_iters)
+            notes.append("no ray with valid depth inside the bound (initial guess kept)")
+        b = best_ev or _Eval()
+        res = TrackResult(T, b.value("total"), b.resid, b.n, True, "", n_iters,
+                          b.value("rgbd"), b.value("extra"), sum(skipped.values()), notes)
+        if not np.isfinite(T).all():
+            res.ok, res.reason = False, "non-finite pose"
+        return res
+
+
+@dataclass
+class _Eval:
+    """One loss evaluation: total, its RGB-D and extra parts (tensors or None), the selection
+    value, the median depth residual and the RGB-D rays used."""
+
+    total: torch.Tensor | None = None
+    rgbd: torch.Tensor | None = None
+    extra: torch.Tensor | None = None
+    sel: torch.Tensor | None = None
+    resid: float = float("nan")
+    n: int = 0
+
+    def non_finite(self) -> str:
+        """Name of the first part that is not finite ('' when all are)."""
+        for name in ("rgbd", "extra"):
+            v = getattr(self, name)
+            if v is not None and not bool(torch.isfinite(v.detach())):
+                return "RGB-D loss" if name == "rgbd" else "extra-term loss"
+        if self.sel is not None and not bool(torch.isfinite(torch.as_tensor(self.sel).detach())):
+            return "selection value"
+        return ""
+
+    def detached(self) -> _Eval:
+        d = {k: (v.detach() if isinstance(v, torch.Tensor) else v) for k, v in vars(self).items()}
+        return _Eval(**d)
+
+    def value(self, name: str) -> float:
+        v = getattr(self, name)
+        return float("nan") if v is None else float(v)
 
 
 class LostDetector:
     """Tracking-failure detection without ground truth (reference §14 item 25, §15 item 8):
-    a failed :class:`TrackResult` (non-finite, no rays), a translation jump above ``max_jump``
-    between consecutive estimates, or a median depth residual above ``depth_residual`` on
-    ``patience`` consecutive RGB-D frames."""
+    a failed :class:`TrackResult` (a non-finite pose), a translation jump above ``max_jump``
+    between consecutive estimates, or a median depth residual above ``depth_residual`` (or no
+    usable ray at all) on ``patience`` consecutive RGB-D frames."""
 
     def __init__(self, cfg: TrackingConfig):
         self.max_jump = cfg.lost_max_jump
@@ -329,10 +376,13 @@ class LostDetector:
             jump = float(np.linalg.norm(res.c2w[:3, 3] - prev_c2w[:3, 3]))
             if jump > self.max_jump:
                 return f"pose jump of {jump:.3f} m > tracking.lost_max_jump={self.max_jump}"
-        if rgbd and np.isfinite(res.depth_residual):
-            if res.depth_residual > self.max_resid:
+        if rgbd and (res.n_rays == 0 or np.isfinite(res.depth_residual)):
+            if res.n_rays == 0 or res.depth_residual > self.max_resid:
                 self.bad += 1
                 if self.bad >= self.patience:
+                    if res.n_rays == 0:
+                        return (f"no ray with valid depth inside the bound on {self.bad} "
+                                "consecutive RGB-D frames")
                     return (f"median depth residual {res.depth_residual:.3f} m > "
                             f"{self.max_resid} on {self.bad} consecutive RGB-D frames")
             else:

@@ -6,6 +6,11 @@ spacing). Channel-last keeps the 8 corners of a cell as 8 contiguous runs of C f
 what the Numba lookup kernel wants; ``lookup.trilinear`` turns it into grid_sample's
 ``(1, C, D, H, W)`` view for the torch backend. A frustum mask for a level is a bool tensor of
 shape ``(nz, ny, nx)``: ``grids[name].data[mask]`` is ``(M, C)``.
+
+Growth (:meth:`FeatureGrids.grow`): a level keeps its node spacing and gains whole node layers
+on the sides where a larger bound asks for them, old values in place, new nodes initialised as
+at the start. Each level therefore has its own bound (``level_bound``, a buffer), which covers
+the scene bound ``bound``; lookups use the level's bound, ray and inside tests the scene bound.
 """
 
 from __future__ import annotations
@@ -117,6 +122,7 @@ class FeatureGrids(nn.Module):
         self.register_buffer("bound", torch.as_tensor(bound, dtype=torch.float32).clone())
         self.names: tuple[str, ...] = (("coarse",) if cfg.use_coarse else ()) + ("middle", "fine", "color")
         voxel = {"coarse": cfg.coarse, "middle": cfg.middle, "fine": cfg.fine, "color": cfg.color}
+        self.generator = generator
         for name in self.names:
             if voxel[name] <= 0:
                 raise ConfigError(f"grid.{name}: expected a voxel size > 0 m, got {voxel[name]}")
@@ -124,6 +130,55 @@ class FeatureGrids(nn.Module):
             nx, ny, nz = grid_counts(self.bound.double().numpy(), voxel[name], enlarge)
             g = torch.randn((nz, ny, nx, cfg.c_dim), generator=generator, dtype=torch.float32)
             self.register_parameter(name, nn.Parameter(g * INIT_STD[name]))
+            self.register_buffer(f"bound_{name}", level_bound(self.bound, name).clone())
+
+    def spacing(self, name: str) -> np.ndarray:
+        """Node spacing (3,) [x, y, z] of a level, metres (float64)."""
+        b = self.level_bound(name).double().cpu().numpy()
+        nz, ny, nx = self.shape_of(name)
+        return (b[:, 1] - b[:, 0]) / (np.array([nx, ny, nz], dtype=np.float64) - 1.0)
+
+    @torch.no_grad()
+    def grow(self, bound: np.ndarray | Sequence) -> bool:
+        """Enlarge the grids to cover ``bound`` (3, 2) m (united with the current bound). Every
+        level adds whole node layers at its own spacing, so old nodes keep their world position
+        and value; new nodes get the initial distribution. Returns whether anything grew."""
+        want = np.asarray(bound, dtype=np.float64).reshape(3, 2)
+        cur = self.bound.double().cpu().numpy()
+        tol = 1e-5  # float32 storage: a bound equal to the current one is not growth
+        new = np.stack([np.where(want[:, 0] < cur[:, 0] - tol, want[:, 0], cur[:, 0]),
+                        np.where(want[:, 1] > cur[:, 1] + tol, want[:, 1], cur[:, 1])], 1)
+        if np.all(new == cur):
+            return False
+        for name in self.names:
+            lb = self.level_bound(name).double().cpu().numpy()
+            sp = self.spacing(name)
+            add_lo = np.maximum(0, np.ceil((lb[:, 0] - new[:, 0]) / sp - 1e-6)).astype(np.int64)
+            add_hi = np.maximum(0, np.ceil((new[:, 1] - lb[:, 1]) / sp - 1e-6)).astype(np.int64)
+            if not (add_lo.any() or add_hi.any()):
+                continue
+            old = self[name].data
+            nz, ny, nx = self.shape_of(name)
+            shape = (nz + add_lo[2] + add_hi[2], ny + add_lo[1] + add_hi[1], nx + add_lo[0] + add_hi[0],
+                     self.c_dim)
+            g = torch.randn(shape, generator=self.generator, dtype=torch.float32) * INIT_STD[name]
+            g = g.to(old.device)
+            g[add_lo[2]:add_lo[2] + nz, add_lo[1]:add_lo[1] + ny, add_lo[0]:add_lo[0] + nx] = old
+            self.register_parameter(name, nn.Parameter(g, requires_grad=self[name].requires_grad))
+            lb_new = np.stack([lb[:, 0] - add_lo * sp, lb[:, 1] + add_hi * sp], 1)
+            getattr(self, f"bound_{name}").copy_(torch.as_tensor(lb_new, dtype=torch.float32))
+        self.bound.copy_(torch.as_tensor(new, dtype=torch.float32))
+        return True
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # a grown model's grids have other shapes than a fresh one's: take the saved shapes
+        for name in self.names:
+            saved = state_dict.get(prefix + name)
+            if saved is not None and tuple(saved.shape) != tuple(self[name].shape):
+                self.register_parameter(name, nn.Parameter(
+                    torch.zeros(saved.shape, dtype=self[name].dtype, device=self[name].device),
+                    requires_grad=self[name].requires_grad))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def __getitem__(self, name: str) -> nn.Parameter:
         if name not in self.names:
@@ -138,7 +193,8 @@ class FeatureGrids(nn.Module):
         return tuple(self[name].shape[:3])  # type: ignore[return-value]
 
     def level_bound(self, name: str) -> torch.Tensor:
-        return level_bound(self.bound, name)
+        """(3, 2) bound of a level's nodes (covers ``bound``; the coarse level's is twice it)."""
+        return getattr(self, f"bound_{name}")
 
     def node_positions(self, name: str) -> torch.Tensor:
         """World positions (nz, ny, nx, 3) [x, y, z] of the nodes of a level (align_corners)."""

@@ -20,7 +20,7 @@ from .grids import FeatureGrids
 from .lookup import normalise, resolve_backend, trilinear
 
 STAGES = ("coarse", "middle", "fine", "color")
-OUTSIDE_RAW = 100.0
+OUTSIDE_RAW = -100.0  # outside the bound is empty space (alpha 0), never a wall
 BUNDLED_WEIGHTS = Path(__file__).resolve().parents[2] / "assets" / "decoders_nice.pt"
 WEIGHTS_FORMAT = "evennicer-decoders-1"
 
@@ -116,7 +116,8 @@ class SceneModel(nn.Module):
 
         stage: 'middle' (middle only), 'fine' (middle + fine residual), 'color' (fine occupancy
         plus the colour decoder), 'coarse'. Colour is zeros except in 'color'. Points not
-        strictly inside the bound get raw occupancy 100 (alpha = 1). ``grids`` optionally
+        strictly inside the bound get raw occupancy -100 (alpha = 0: unknown space is
+        not solid, so a camera beyond the bound still sees the map). ``grids`` optionally
         replaces levels by other tensors of the same shapes (e.g. a frustum-masked copy).
         ``screen`` (stage 'fine' only): the fine residual only at points whose middle occupancy
         is at least ``screen``; the others keep the middle one (see :meth:`_query_screened`).

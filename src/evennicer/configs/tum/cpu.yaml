@@ -1,0 +1,30 @@
+# NICE-SLAM on a TUM RGB-D sequence at CPU size (Freiburg 1 camera), every frame RGB-D.
+# `evennicer run tum/cpu --set data.path=DATA/rgbd_dataset_freiburg1_rpy --out runs/rpy`
+inherit_from: fr1_rpy.yaml
+data:
+  path: ../shared/data/tum_fr1_rpy_300
+camera:
+  resize: [240, 320]
+decoders:
+  geometry: pretrained
+  fourier_scale: 5.0
+rendering:
+  n_samples: 16
+  n_surface: 8
+tracking:
+  iters: 30
+  pixels: 200
+mapping:
+  every_frame: 5
+  iters: 30
+  iters_first: 600
+  pixels: 1000
+  window: 5
+  keyframe_every: 50
+  refine_iters: 100
+  refine_outer: 5
+  w_occupancy: 0.2
+  occupancy_softness: 0.015
+output:
+  ckpt_every: 50
+  mesh_resolution: 0.04
