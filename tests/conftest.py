@@ -35,3 +35,11 @@ def ecd_events(shared_data) -> Path:
     if not p.is_file():
         pytest.skip("ECD sample not present")
     return p
+
+
+@pytest.fixture
+def tum_300(shared_data) -> Path:
+    p = shared_data / "tum_fr1_rpy_300"
+    if not p.is_dir():
+        pytest.skip("TUM 300-frame slice not present")
+    return p

@@ -21,6 +21,21 @@ def test_inherit_merges_key_by_key_and_replaces_lists(tmp_path):
     assert cfg.mapping.iters == 60  # dataclass default
 
 
+def test_inherit_from_a_bundled_preset_by_name_and_the_neighbour_wins(tmp_path):
+    """The README's guide: a user file may inherit a bundled preset by its name."""
+    mine = write(tmp_path / "my.yaml", "inherit_from: tum/cpu_evennicer_tau3.yaml\n"
+                 "data: {path: /data/myseq}\n")
+    cfg = load_config(mine)
+    assert cfg.events.enabled and cfg.events.rgbd_every == 3 and cfg.camera.resize == [240, 320]
+    assert cfg.data.path == "/data/myseq"
+    (tmp_path / "tum").mkdir()
+    write(tmp_path / "tum" / "cpu_evennicer_tau3.yaml", "tracking: {iters: 4}\n")
+    assert load_config(mine).tracking.iters == 4  # the file beside it wins
+    bad = write(tmp_path / "bad.yaml", "inherit_from: tum/nope.yaml\n")
+    with pytest.raises(ConfigError, match="nor a bundled config"):
+        load_config(bad)
+
+
 def test_set_override_and_int_for_float(tmp_path):
     cfg = load_config(None, ["tracking.iters=20", "tracking.lr=1", "grid.bound=[[0,1],[0,1],[0,1]]"])
     assert cfg.tracking.iters == 20

@@ -76,8 +76,11 @@ def load_raw(path: str | Path, _seen: tuple = ()) -> tuple[dict, dict]:
         if not isinstance(parent, str):
             raise ConfigError(f"{path}: inherit_from: expected a file name, got {parent!r}")
         ppath = (path.parent / parent) if not Path(parent).is_absolute() else Path(parent)
+        if not ppath.is_file() and (BUNDLED / parent).is_file():
+            ppath = BUNDLED / parent  # a bundled preset by name; a neighbour of the file wins
         if not ppath.is_file():
-            raise ConfigError(f"{path}: inherit_from: no such file {ppath}")
+            raise ConfigError(f"{path}: inherit_from: no such file {ppath} (nor a bundled config "
+                              f"{parent!r})")
         merged, prov = load_raw(ppath, _seen + (path,))
     _merge(merged, data, prov, str(path))
     return merged, prov

@@ -140,13 +140,15 @@ def write_frames_csv(path: Path, records: list[dict]) -> None:
     chosen pose; empty where not computed, e.g. frame 0)."""
     from ..runs import atomic_write_text
 
-    def cell(v) -> str:
+    def cell(c: str, v) -> str:
         if v is None or (isinstance(v, float) and not np.isfinite(v)):
             return ""
+        if c == "timestamp":
+            return f"{v:.6f}"
         return f"{v:.6g}" if isinstance(v, float) else str(v)
 
     lines = [",".join(FRAME_COLUMNS)]
-    lines += [",".join(cell(r.get(c)) for c in FRAME_COLUMNS) for r in records]
+    lines += [",".join(cell(c, r.get(c)) for c in FRAME_COLUMNS) for r in records]
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
