@@ -159,3 +159,17 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "tracking.iters" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_depth_beyond_the_sensor_range_is_invalid(tum_slice):
+    from evennicer.config import load_config
+    from evennicer.data import open_dataset
+
+    cfg = load_config("tum/fr1_rpy", [f"data.path={tum_slice}", "data.num_frames=2"])
+    full = open_dataset(cfg.camera, cfg.data)[1].depth
+    cfg.camera.depth_max = 1.0
+    cut = open_dataset(cfg.camera, cfg.data)[1].depth
+    assert (full > 1.0).any() and cut.max() <= 1.0
+    keep = full <= 1.0
+    np.testing.assert_array_equal(cut[keep], full[keep])
+    assert (cut[~keep] == 0).all()

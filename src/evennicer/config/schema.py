@@ -43,6 +43,8 @@ class CameraConfig:
     png_depth_scale: float = opt(6553.5, lo=0.0, doc="depth PNG value per metre")
     crop_edge: int = opt(0, lo=0, doc="pixels cut from every border after undistortion")
     resize: list[int] | None = opt(None, doc="[H, W] to resize to after cropping")
+    depth_max: float | None = opt(None, lo=0.0, doc="depth beyond this (m) is invalid (0): the "
+                                                    "sensor's range; null = no limit")
 
 
 @dataclass

@@ -40,13 +40,16 @@ class Dataset:
     ``_load(i) -> (rgb uint8 (H,W,3) RGB, depth float32 m (H,W))`` in the raw camera.
 
     The base class undistorts (colour bilinear, depth nearest), crops ``crop_edge`` and resizes,
-    so ``camera`` is the final, undistorted pinhole model of the frames it returns.
+    so ``camera`` is the final, undistorted pinhole model of the frames it returns; depth beyond
+    ``depth_max`` (m) becomes 0, invalid.
     """
 
     name = "dataset"
 
-    def __init__(self, raw_camera: PinholeCamera, crop_edge: int = 0, resize: list[int] | None = None):
+    def __init__(self, raw_camera: PinholeCamera, crop_edge: int = 0, resize: list[int] | None = None,
+                 depth_max: float | None = None):
         self.raw_camera = raw_camera
+        self.depth_max = depth_max
         cam = raw_camera.undistorted()
         self._maps = None
         if raw_camera.distortion and any(abs(d) > 0 for d in raw_camera.distortion):
@@ -84,6 +87,8 @@ class Dataset:
             h, w = self.resize
             rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        if self.depth_max is not None:
+            depth = np.where(depth > self.depth_max, np.float32(0.0), depth)  # beyond range: invalid
         return (np.ascontiguousarray(rgb, dtype=np.float32) / 255.0).astype(np.float32), \
             np.ascontiguousarray(depth, dtype=np.float32)
 

@@ -51,7 +51,8 @@ class ReplicaDataset(Dataset):
         self.root = root
         self.depth_scale = cam_cfg.png_depth_scale
         self._ext = "jpg" if (res / "frame000000.jpg").exists() or list(res.glob("frame*.jpg")) else "png"
-        super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize)
+        super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize,
+                         cam_cfg.depth_max)
         all_poses = read_replica_traj(root / "traj.txt", n_files)
         self.frame_ids = _frame_indices(n_files, data)
         self.poses = all_poses[self.frame_ids]
@@ -104,6 +105,7 @@ class SyntheticDataset(ReplicaDataset):
         self.meta = read_meta(root)
         scene_cam = read_scene_camera(root)
         scene_cam.crop_edge, scene_cam.resize = cam_cfg.crop_edge, cam_cfg.resize
+        scene_cam.depth_max = cam_cfg.depth_max
         super().__init__(scene_cam, data)
 
     def _timestamps(self, n: int) -> np.ndarray:

@@ -63,7 +63,8 @@ class TUMDataset(Dataset):
         keep = [keep[k] for k in _frame_indices(len(keep), data)]
         self.rgb_files = [root / rgb[i][1] for i in keep]
         self.depth_files = [root / depth[dmatch[i]][1] for i in keep]
-        super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize)
+        super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize,
+                         cam_cfg.depth_max)
         self.timestamps = rgb_t[keep]
         self.frame_ids = np.asarray(keep, dtype=np.int64)  # rows of rgb.txt
         self.poses = None if gt_T is None else gt_T[[gmatch[i] for i in keep]]

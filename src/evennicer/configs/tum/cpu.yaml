@@ -1,10 +1,16 @@
 # NICE-SLAM on a TUM RGB-D sequence at CPU size (Freiburg 1 camera), every frame RGB-D.
 # `evennicer run tum/cpu --set data.path=DATA/rgbd_dataset_freiburg1_rpy --out runs/rpy`
+# Sizes as synthetic/synthetic.yaml (16 + 8 samples, tracking 30 x 200 px, mapping every 5th frame
+# 30 x 1000 px, our pretrained decoders), frames at 320x240, first frame 300 iterations (600 kept a
+# user waiting minutes before the first frame). No grid.bound: it starts from frame 0's depth and
+# grows with the map. Depth beyond 4.5 m is dropped: Kinect v1 is specified to 4 m and its noise
+# grows with the square of the depth.
 inherit_from: fr1_rpy.yaml
 data:
   path: ../shared/data/tum_fr1_rpy_300
 camera:
   resize: [240, 320]
+  depth_max: 4.5
 decoders:
   geometry: pretrained
   fourier_scale: 5.0
@@ -17,7 +23,7 @@ tracking:
 mapping:
   every_frame: 5
   iters: 30
-  iters_first: 600
+  iters_first: 300
   pixels: 1000
   window: 5
   keyframe_every: 50
