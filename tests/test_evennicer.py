@@ -170,10 +170,9 @@ def _value(term, T) -> float:
                                 dict(mode="default", reference="gt", sparse_pixels=1500),
                                 dict(mode="default", sparse_pixels=1500),
                                 dict(mode="default", sparse_pixels=1500, render_depth="initial",
-                                     prune_refresh=1),
-                                dict(mode="default", loss="cosine", sparse_pixels=1500)],
+                                     prune_refresh=1)],
                          ids=["default-dense", "paper-dense", "sparse-gtref", "default-sparse-rendered-ref",
-                              "default-sparse-depth-rendered-at-guess", "cosine"])
+                              "default-sparse-depth-rendered-at-guess"])
 def test_event_loss_lowest_at_true_pose(world, kw):
     _, ds = world
     term = _term(world, **kw)
@@ -225,11 +224,9 @@ def test_one_step_moves_toward_true_pose(world, kind):
 
 
 @pytest.mark.parametrize("reference", ["gt", "render"])
-@pytest.mark.parametrize("loss", ["sparse", "cosine"])
-def test_sparse_one_step_moves_toward_true_pose(world, reference, loss):
+def test_sparse_one_step_moves_toward_true_pose(world, reference):
     for kind in ("t", "r"):
-        before, after = _step_error(world, kind, mode="default", reference=reference, loss=loss,
-                                    sparse_pixels=1500)
+        before, after = _step_error(world, kind, mode="default", reference=reference, sparse_pixels=1500)
         assert after < before, (kind, before, after)
 
 

@@ -201,18 +201,3 @@ def test_log_intensity_target_inverts_the_analytic_model():
     got = el.log_intensity_target(el.log_gray_rgb(ref), e, 0.1)
     np.testing.assert_allclose(got.numpy(), el.log_gray_rgb(cur).numpy(), atol=1e-5)
 
-
-def test_cosine_event_loss_is_scale_free_and_bounded():
-    from evennicer.slam.event_loss import cosine_event_loss
-
-    gen = torch.Generator().manual_seed(1)
-    e = torch.randn(300, generator=gen)
-    p = e + 0.3 * torch.randn(300, generator=gen)
-    v = cosine_event_loss(p, e)
-    assert 0.0 < float(v) < 300.0
-    torch.testing.assert_close(cosine_event_loss(0.2 * p, 5.0 * e), v)  # any contrast, any gain
-    assert float(cosine_event_loss(e, e)) < 1e-4
-    torch.testing.assert_close(cosine_event_loss(-e, e), torch.tensor(600.0))
-    x = p.clone().requires_grad_(True)
-    cosine_event_loss(x, e).backward()
-    assert torch.isfinite(x.grad).all() and float(x.grad.norm()) > 0

@@ -216,11 +216,9 @@ class EventsConfig:
                                 doc="reference image: GT RGB of frame t_GT (the paper), or the "
                                     "map rendered at t_GT's estimated pose (map bias cancels)")
     contrast: float = opt(0.1, lo=1e-6, doc="C of the analytic generator")
-    loss: str | None = opt(None, choices=("dense", "sparse", "cosine"),
+    loss: str | None = opt(None, choices=("dense", "sparse"),
                            doc="dense = full render at `scale`; sparse = log-intensity loss at "
-                               "sampled rays; cosine = the same rays, 1 - cos of rendered and "
-                               "event log-intensity changes (scale-free: real data, tum/cpu_*); "
-                               "null = mode's (default: sparse, faithful/paper: dense)")
+                               "sampled rays; null = mode's (default: sparse, faithful/paper: dense)")
     sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
     sparse_event_fraction: float = opt(0.5, lo=0.0, hi=1.0,
                                        doc="share of sparse rays drawn from pixels with events")

@@ -75,8 +75,6 @@ from ..geometry import PinholeCamera, camera_rays, warp_depth
 
 # ------------------------------------------------------------------------ modes and settings
 
-SPARSE_LOSSES = ("sparse", "cosine")
-
 #: Values a mode gives the null keys of ``EventsConfig``. ``None`` here = "the tracker's own"
 #: (event_only_iters -> tracking.iters, event_only_lr -> tracking.lr).
 MODE_PRESETS: dict[str, dict] = {
@@ -327,17 +325,6 @@ def log_intensity_target(ref_log: torch.Tensor, events: torch.Tensor, contrast: 
     return ref_log + contrast * (events[1].to(ref_log.dtype) - events[0].to(ref_log.dtype))
 
 
-def cosine_event_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """N (1 - cos(pred, target)) for the log-intensity changes pred (N,) rendered and target
-    (N,) = C (pos - neg) from the events: it compares where and with which sign the brightness
-    changed, not by how much, so neither the contrast threshold C nor a map whose rendered
-    contrast is lower than the sensor's (a blurred appearance) biases the pose; it lies in
-    [0, 2N], so on RGB-D frames it cannot swamp the depth term. 0 when aligned."""
-    n = pred.shape[0]
-    cos = (pred * target).sum() / (pred.norm() * target.norm() + eps)
-    return n * (1.0 - cos)
-
-
 def log_gray_rgb(rgb: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
     """(N, 3) RGB -> (N,) ln(gray + eps), gray with OpenCV weights, input clamped to [0, 1]
     straight-through (renders can leave [0, 1])."""
@@ -437,7 +424,7 @@ class EventTerm:
         self.init_t = torch.as_tensor(np.asarray(init_c2w), dtype=torch.float32,
                                       device=self.device)
         depth = self._render_depth_source(frame, rgbd)
-        if self.s.loss in SPARSE_LOSSES:
+        if self.s.loss == "sparse":
             self._begin_sparse(t, depth, ref)
         else:
             self._begin_dense(depth, ref)
@@ -445,7 +432,7 @@ class EventTerm:
     def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
         if not self.active:
             return c2w.new_zeros(()) + 0.0 * c2w.sum()
-        if self.s.loss in SPARSE_LOSSES:
+        if self.s.loss == "sparse":
             opt, sel = self._sparse_loss(c2w, iteration)
         else:
             opt, sel = self._dense_loss(c2w, iteration)
@@ -655,8 +642,7 @@ class EventTerm:
             ref = torch.as_tensor(np.asarray(self.window.ref_rgb, dtype=np.float32)[vi, ui],
                                   device=self.device)
         ev = torch.as_tensor(acc[:, vi, ui], device=self.device)
-        self._ref_log = log_gray_rgb(ref)
-        self.sparse_target = log_intensity_target(self._ref_log, ev, s.contrast)
+        self.sparse_target = log_intensity_target(log_gray_rgb(ref), ev, s.contrast)
         self._pruned = None
         self.sparse_depth = self._ray_depth(depth_src, self._su, self._sv, self.init_t)
 
@@ -670,11 +656,7 @@ class EventTerm:
         out = self._render(c2w, self._su, self._sv, self.sparse_depth, pruned=reuse)
         if reuse is None and all(p is not None for p in out.pruned):
             self._pruned = out.pruned
-        cur = log_gray_rgb(out.rgb)
-        if s.loss == "cosine":
-            val = s.weight * cosine_event_loss(cur - self._ref_log, self.sparse_target - self._ref_log)
-            return val, val
-        r = (cur - self.sparse_target) / s.contrast
+        r = (log_gray_rgb(out.rgb) - self.sparse_target) / s.contrast
         val = s.weight * (r * r).sum()
         return val, val
 
