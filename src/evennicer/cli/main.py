@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "pretrain-decoders": ("pretrain_decoders", "pretrain the middle/fine geometry decoders"),
     "run": ("run", "run NICE-SLAM / EvenNICER-SLAM on a dataset, writing a run directory"),
     "eval": ("eval", "evaluate a run directory (ATE, mesh metrics, depth L1, PSNR)"),
+    "view": ("view", "replay a run directory into the rerun viewer (or a .rrd recording)"),
     "bench": ("bench", "run a benchmark suite (scenes x methods x tau x seeds)"),
     "demo": ("demo", "the end-to-end demo: synthetic scene, events, three runs, one table"),
 }

@@ -1,7 +1,8 @@
 """``evennicer run CONFIG [--out DIR] [--force] [--resume]``: NICE-SLAM / EvenNICER-SLAM on a
 dataset, writing a run directory (config.yaml, log.txt, traj_est.txt, traj_gt.txt, traj.npz,
-summary.json, mesh.ply, ckpt/). ``--resume`` continues from the last checkpoint in DIR and gives
-the same trajectory as an uninterrupted run (same machine, same seed)."""
+summary.json, mesh.ply, ckpt/). ``--viz`` / ``--viz-save FILE.rrd`` stream it into rerun as it
+goes (:class:`evennicer.eval.viewer.LiveViewer`). ``--resume`` continues from the last checkpoint
+in DIR and gives the same trajectory as an uninterrupted run (same machine, same seed)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,10 @@ def configure(p):
     p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
     p.add_argument("--device", default=None, help="override the config's device (auto, cpu, cuda:N)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--viz", action="store_true", help="stream the run into the rerun viewer as it goes")
+    g.add_argument("--viz-save", default=None, metavar="FILE.rrd",
+                   help="stream the run into a rerun recording FILE.rrd (no display)")
     add_output_args(p)
 
 
@@ -34,6 +39,11 @@ def main(args) -> int:
 
     if args.force and args.resume:
         raise RunError("--force and --resume exclude each other")
+    viewer = None
+    if args.viz or args.viz_save:
+        from ..eval.viewer import import_rerun
+
+        import_rerun()  # the install hint before any work
     cfg = load(args, args.config)
     out = Path(args.out) if args.out else Path(cfg.output.dir)
     cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, dir=str(out)))
@@ -51,8 +61,15 @@ def main(args) -> int:
         from ..events.io import attach_events
 
         attach_events(dataset, cfg.data.events_path)
+    if args.viz or args.viz_save:
+        from ..eval.viewer import LiveViewer, Sink
+
+        viewer = LiveViewer(Sink(save=args.viz_save), out.name)
     summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
-                       progress=cfg.output.progress and not args.quiet)
+                       progress=cfg.output.progress and not args.quiet,
+                       on_frame=viewer.on_frame if viewer is not None else None)
+    if viewer is not None:
+        viewer.finish(out, summary)
     text = (f"{summary['status']}: {summary['frames_processed']}/{summary['frames_total']} frames, "
             f"{summary['seconds']:.1f} s ({summary['seconds_per_frame']:.2f} s/frame) -> {out}")
     emit(args, summary, text)

@@ -130,29 +130,25 @@ def _gt_mesh_path(ds, gt_mesh: str | Path | None) -> Path | None:
     return None
 
 
-def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
-    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why).
-
-    Imports the SLAM layer only here (eval must not need it at import time)."""
+def slam_model(run: RunData, ds, ckpt: str | Path | None = None):
+    """(the run's scene model loaded from checkpoint ``ckpt`` (default: the last one), "") or
+    (None, why). Imports the SLAM layer only here (eval must not need it at import time)."""
     if run.config is None:
         return None, "no config.yaml in the run directory"
     if not (run.root / "ckpt").is_dir():
         return None, "no ckpt/ folder in the run directory"
     try:
-        import torch
-
         from ..data import SparseRGBD
         from ..device import select_device
-        from ..slam.checkpoint import load_latest
+        from ..slam.checkpoint import load_checkpoint, load_latest
         from ..slam.mapper import init_online_geometry
         from ..slam.model import SceneModel
-        from ..slam.render import render_image
         from ..slam.system import make_model, resolve_bound
     except ImportError as e:  # the SLAM layer is optional for eval
-        return None, f"SLAM renderer unavailable ({e})"
+        return None, f"SLAM layer unavailable ({e})"
     cfg = run.config
     try:
-        ck = load_latest(run.root / "ckpt")
+        ck = load_latest(run.root / "ckpt") if ckpt is None else load_checkpoint(ckpt)
         device = select_device(cfg.device)
         bound = resolve_bound(cfg, ds, SparseRGBD(ds, cfg.events.rgbd_every))
         model = make_model(SceneModel, cfg, bound, device)
@@ -163,6 +159,19 @@ def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
         return None, f"cannot load the checkpoint ({e})"
     except (KeyError, RuntimeError) as e:
         return None, f"checkpoint does not match the config ({type(e).__name__}: {str(e)[:200]})"
+    return model, ""
+
+
+def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
+    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why)."""
+    model, why = slam_model(run, ds)
+    if model is None:
+        return None, why
+    import torch
+
+    from ..slam.render import render_image
+
+    cfg = run.config
 
     def render(c2w: np.ndarray, camera: PinholeCamera) -> np.ndarray:
         with torch.no_grad():

@@ -51,7 +51,11 @@ def load_latest(folder: str | Path) -> dict[str, Any]:
     ckpts = list_checkpoints(folder)
     if not ckpts:
         raise RunError(f"{folder}: no checkpoint to resume from (expected ckpt_NNNNNN.pt)")
-    path = ckpts[-1]
+    return load_checkpoint(ckpts[-1])
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """One checkpoint file's state. Raises RunError when it is unreadable."""
     try:
         return torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling problem is a bad file

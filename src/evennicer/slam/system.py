@@ -155,7 +155,8 @@ class SLAM:
     """A run of NICE-SLAM / EvenNICER-SLAM over ``dataset`` (any reader)."""
 
     def __init__(self, cfg: Config, dataset, device: torch.device, run_dir: RunDir | None = None,
-                 strict_rgbd: bool = False, extra_terms_factory: Callable | None = None):
+                 strict_rgbd: bool = False, extra_terms_factory: Callable | None = None,
+                 on_frame: Callable | None = None):
         from .model import SceneModel
 
         self.cfg = cfg
@@ -177,6 +178,7 @@ class SLAM:
         self.state = RunState()
         self.last_loss = float("nan")
         self._ref_img: tuple | None = None
+        self.on_frame = on_frame  # observer: on_frame(slam, t) after each processed (or lost) frame
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
@@ -358,6 +360,8 @@ class SLAM:
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(loss=f"{self.last_loss:.3g}", map=f"{self.mapper.last_loss:.3g}")
+                if self.on_frame is not None:
+                    self.on_frame(self, t)
                 if not ok:
                     break
                 n = len(s.frame_ids)
@@ -455,10 +459,11 @@ def make_model(cls, cfg: Config, bound: np.ndarray, device: torch.device):
 
 def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume: bool = False,
              progress: bool = False, strict_rgbd: bool = False, stop_after: int | None = None,
-             extra_terms_factory: Callable | None = None) -> dict:
-    """Run (or resume) and write the run directory. Returns summary.json's content."""
+             extra_terms_factory: Callable | None = None, on_frame: Callable | None = None) -> dict:
+    """Run (or resume) and write the run directory. Returns summary.json's content.
+    ``on_frame(slam, t)``: called after every processed frame (and the one tracking is lost at)."""
     slam = SLAM(cfg, dataset, device, run_dir, strict_rgbd=strict_rgbd,
-                extra_terms_factory=extra_terms_factory)
+                extra_terms_factory=extra_terms_factory, on_frame=on_frame)
     if resume:
         slam.resume()
     else:
