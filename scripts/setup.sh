@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up evennicer in ./.venv: the one system library Open3D needs (libusb-1.0), then the package
-# with the CPU build of torch pinned by constraints.txt. `scripts/setup.sh dev` adds the test tools.
+# with the CPU build of torch pinned by constraints.txt, and the rerun viewer (the `viz` extra; the
+# tests read its recordings). `scripts/setup.sh dev` adds the test tools.
 # GPU users: install a CUDA torch into .venv first and set EVENNICER_NO_CONSTRAINTS=1.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,7 +15,7 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
     exit 1
   fi
 fi
-extras=${1:+[$1]}
+extras="[viz${1:+,$1}]"
 constraints=(-c constraints.txt)
 [ "${EVENNICER_NO_CONSTRAINTS:-0}" = 1 ] && constraints=()
 [ -x .venv/bin/python ] || python3 -m venv .venv
