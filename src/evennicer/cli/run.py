@@ -39,16 +39,16 @@ def main(args) -> int:
 
     if args.force and args.resume:
         raise RunError("--force and --resume exclude each other")
-    viewer = None
-    if args.viz or args.viz_save:
-        from ..eval.viewer import import_rerun
-
-        import_rerun()  # the install hint before any work
     cfg = load(args, args.config)
     out = Path(args.out) if args.out else Path(cfg.output.dir)
     cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, dir=str(out)))
     if args.device:
         cfg = dataclasses.replace(cfg, device=args.device)
+    viewer = None
+    if args.viz or args.viz_save:  # before any work: the install hint, a viewer that cannot start
+        from ..eval.viewer import LiveViewer, Sink
+
+        viewer = LiveViewer(Sink(save=args.viz_save), out.name)
     if args.force and out.is_dir():
         for name in RUN_FILES:
             (out / name).unlink(missing_ok=True)
@@ -61,10 +61,6 @@ def main(args) -> int:
         from ..events.io import attach_events
 
         attach_events(dataset, cfg.data.events_path)
-    if args.viz or args.viz_save:
-        from ..eval.viewer import LiveViewer, Sink
-
-        viewer = LiveViewer(Sink(save=args.viz_save), out.name)
     summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
                        progress=cfg.output.progress and not args.quiet,
                        on_frame=viewer.on_frame if viewer is not None else None)

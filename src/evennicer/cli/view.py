@@ -37,7 +37,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..eval.viewer import Sink, import_rerun, replay
+    from ..eval.viewer import Sink, close_recording, import_rerun, replay
 
     import_rerun()  # the install hint before any work
     say = (lambda s: None) if (args.quiet or args.json) else (lambda s: print(s, flush=True))
@@ -57,6 +57,5 @@ def main(args: argparse.Namespace) -> int:
                 time.sleep(3600)
         except KeyboardInterrupt:
             pass
-    rec.flush()
-    rec.disconnect()
+    close_recording(rec)
     return 0

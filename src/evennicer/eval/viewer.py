@@ -144,10 +144,10 @@ class Sink:
     grpc_port: int | None = None
 
 
-def open_recording(sink: Sink, name: str, recording_id: str | None = None):
+def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or --web"):
     """A rerun RecordingStream connected to ``sink`` (call before logging)."""
     rr = import_rerun()
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec = rr.RecordingStream(APP_ID)
     rec.send_recording_name(name)
     bp = blueprint()
     if sink.save:
@@ -162,12 +162,31 @@ def open_recording(sink: Sink, name: str, recording_id: str | None = None):
         print(f"web viewer: http://localhost:{port}/?url={uri.replace(':', '%3A').replace('/', '%2F')}",
               flush=True)
     else:
+        import os
+        import sys
+
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                     or os.environ.get("WAYLAND_DISPLAY")):
+            raise EvennicerError(f"no display for the rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY "
+                                 f"is set): save a recording instead ({save_hint})")
         try:
-            rec.spawn(default_blueprint=bp)
+            rr.spawn(recording=rec, default_blueprint=bp, executable_path=_viewer_executable())
         except Exception as e:  # noqa: BLE001 - no viewer binary, no display, port in use, ...
-            raise EvennicerError(f"cannot start the rerun viewer ({type(e).__name__}: {e}); "
-                                 "use --save FILE.rrd on a machine without a display") from None
+            why = (str(e).strip().splitlines() or [""])[0]
+            raise EvennicerError(f"cannot start the rerun viewer ({type(e).__name__}: {why}); "
+                                 f"save a recording instead ({save_hint})") from None
     return rec
+
+
+def _viewer_executable() -> str | None:
+    """The viewer binary rerun-sdk ships (so that it is found without the venv on PATH)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        return None
+    exe = Path(spec.origin).parent / "rerun"
+    return str(exe) if exe.is_file() else None
 
 
 def blueprint():
@@ -425,7 +444,6 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         if (a is None or lost >= a) and (b is None or lost < b):
             ts = float(ds.timestamps[lost]) if ds is not None and 0 <= lost < len(ds) else None
             r.log_lost(lost, ts, run.summary.get("failed_at"), str(run.summary.get("fail_reason") or ""))
-    rec.flush()
     return {"run": str(run.root), "frames": logged, "checkpoints": maps_logged, "final_mesh": final_mesh,
             "lost_at": lost, "notes": notes, "rec": rec}
 
@@ -448,14 +466,11 @@ class LiveViewer:
     frame (and the frame tracking was lost at); ``finish(run_dir, summary)`` logs the final mesh."""
 
     def __init__(self, sink: Sink, name: str, maps: bool = True):
-        self.sink = sink
-        self.name = name
         self.maps = maps
-        self.rec = None
+        self.rec = open_recording(sink, name, save_hint="--viz-save FILE.rrd")
         self.r: Recorder | None = None
 
     def _start(self, slam) -> Recorder:
-        self.rec = open_recording(self.sink, self.name)
         base = slam.base
         poses = getattr(base, "poses", None)
         ids = np.asarray(slam.schedule, np.int64)
@@ -491,4 +506,16 @@ class LiveViewer:
                 self.r.log_mesh(load_mesh(mesh_path))
             except DataError:
                 pass
-        self.rec.flush()
+        close_recording(self.rec)
+
+
+def close_recording(rec) -> None:
+    """Flush and close; a viewer that went away meanwhile is a one-line warning, not a failure."""
+    import sys
+
+    try:
+        rec.flush()
+    except RuntimeError as e:
+        print(f"warning: the rerun viewer did not take all data ({(str(e).splitlines() or [''])[0]})",
+              file=sys.stderr)
+    rec.disconnect()
