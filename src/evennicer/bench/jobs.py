@@ -114,6 +114,7 @@ def run_job(task: dict) -> dict:
             args.append("--force")  # a failed earlier attempt without a checkpoint
         for o in job["overrides"]:
             args += ["--set", o]
+        args += list(job.get("run_args", []))  # e.g. the demo's --viz
         rc, msg = _call(cmds["run"] + ["run"] + args, log, task.get("timeout"), task.get("threads"))
         summary_ok = (rd / "summary.json").is_file()
         if rc != 0 and not summary_ok:

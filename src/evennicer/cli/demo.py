@@ -58,6 +58,11 @@ def configure(p) -> None:
     p.add_argument("--force", action="store_true", help="redo runs whose results exist in --out")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override passed to every run, e.g. --set device=cpu (repeatable)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--viz", action="store_true",
+                   help="watch the runs in the rerun viewer as they go (runs finished earlier are replayed)")
+    g.add_argument("--viz-save", default=None, metavar="DIR",
+                   help="write each run's rerun recording to DIR/RUN.rrd instead (no display)")
     add_output_args(p)
 
 
@@ -82,6 +87,15 @@ def main(args) -> int:
     size = "tiny" if args.tiny else "default"
     spec = SIZES[size]
     run_cfg = load_config(spec["config"], args.overrides)  # fails early, in one line, on a bad --set
+    viz_dir = Path(args.viz_save) if args.viz_save else None
+    if args.viz or viz_dir is not None:
+        from ..eval.viewer import import_rerun, require_display
+
+        import_rerun()
+        if args.viz:
+            require_display("--viz-save DIR")
+        if viz_dir is not None:
+            viz_dir.mkdir(parents=True, exist_ok=True)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise RunError(f"{out}: exists and is not a folder")
@@ -115,7 +129,9 @@ def main(args) -> int:
                      "mapping.every_frame=5", *spec.get("set", []),
                      f"events.enabled={'true' if events else 'false'}"] + list(args.overrides)
         job = {"run_dir": str(rd), "config": spec["config"], "overrides": overrides,
-               "eval_args": [], "eval_overrides": EVAL_SET[size]}
+               "eval_args": [], "eval_overrides": EVAL_SET[size],
+               "run_args": ["--viz"] if args.viz else
+               ["--viz-save", str(viz_dir / f"{rd.name}.rrd")] if viz_dir is not None else []}
         log = out / "logs" / f"{rd.name}.log"
         done = (rd / "metrics.json").is_file() and (rd / "summary.json").is_file()
         say(f"[2/3] run {k + 1}/{len(METHODS)}: {name} at tau = {tau} -> {rd}"
@@ -129,6 +145,15 @@ def main(args) -> int:
             raise EvennicerError(f"demo: {task['name']} tau={task['tau']}: {r['error']} (log: {task['log']})")
         results[task["id"]] = r
         say(f"      {task['name']} at tau = {task['tau']}: done ({r.get('seconds', 0):.0f} s)")
+    if args.viz or viz_dir is not None:
+        from ..eval.viewer import Sink, close_recording, replay
+
+        for task in tasks:
+            if cached[task["id"]]:
+                rd = Path(task["job"]["run_dir"])
+                sink = Sink(save=str(viz_dir / f"{rd.name}.rrd") if viz_dir is not None else None)
+                say(f"      replaying {rd} into {sink.save or 'the rerun viewer'}")
+                close_recording(replay(rd, sink)["rec"])
     rows = []
     for task in tasks:
         rd = Path(task["job"]["run_dir"])

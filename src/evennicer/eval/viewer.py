@@ -146,8 +146,10 @@ class Sink:
 
 def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or --web"):
     """A rerun RecordingStream connected to ``sink`` (call before logging)."""
+    import uuid
+
     rr = import_rerun()
-    rec = rr.RecordingStream(APP_ID)
+    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())  # one recording per run, also in one process
     rec.send_recording_name(name)
     bp = blueprint()
     if sink.save:
@@ -162,13 +164,7 @@ def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or 
         print(f"web viewer: http://localhost:{port}/?url={uri.replace(':', '%3A').replace('/', '%2F')}",
               flush=True)
     else:
-        import os
-        import sys
-
-        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                     or os.environ.get("WAYLAND_DISPLAY")):
-            raise EvennicerError(f"no display for the rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY "
-                                 f"is set): save a recording instead ({save_hint})")
+        require_display(save_hint)
         try:
             rr.spawn(recording=rec, default_blueprint=bp, executable_path=_viewer_executable())
         except Exception as e:  # noqa: BLE001 - no viewer binary, no display, port in use, ...
@@ -176,6 +172,17 @@ def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or 
             raise EvennicerError(f"cannot start the rerun viewer ({type(e).__name__}: {why}); "
                                  f"save a recording instead ({save_hint})") from None
     return rec
+
+
+def require_display(save_hint: str) -> None:
+    """A one-line error when the native viewer cannot open a window (Linux without a display)."""
+    import os
+    import sys
+
+    shown = any(os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY"))
+    if sys.platform.startswith("linux") and not shown:
+        raise EvennicerError("no display for the rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY is set): "
+                             f"save a recording instead ({save_hint})")
 
 
 def _viewer_executable() -> str | None:
