@@ -151,22 +151,21 @@ def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or 
     rr = import_rerun()
     rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())  # one recording per run, also in one process
     rec.send_recording_name(name)
-    bp = blueprint()
     if sink.save:
         out = Path(sink.save)
         if out.parent and not out.parent.is_dir():
             raise DataError(f"{out}: its folder {out.parent} does not exist")
-        rec.save(str(out), default_blueprint=bp)
+        rec.save(str(out))
     elif sink.web:
-        uri = rec.serve_grpc(grpc_port=sink.grpc_port, default_blueprint=bp)
+        uri = rec.serve_grpc(grpc_port=sink.grpc_port)
         rr.serve_web_viewer(web_port=sink.web_port, open_browser=False, connect_to=uri)
-        port = sink.web_port or 9090
-        print(f"web viewer: http://localhost:{port}/?url={uri.replace(':', '%3A').replace('/', '%2F')}",
-              flush=True)
+        from urllib.parse import quote
+
+        print(f"web viewer: http://localhost:{sink.web_port or 9090}/?url={quote(uri, safe='')}", flush=True)
     else:
         require_display(save_hint)
         try:
-            rr.spawn(recording=rec, default_blueprint=bp, executable_path=_viewer_executable())
+            rr.spawn(recording=rec, executable_path=_viewer_executable())
         except Exception as e:  # noqa: BLE001 - no viewer binary, no display, port in use, ...
             why = (str(e).strip().splitlines() or [""])[0]
             raise EvennicerError(f"cannot start the rerun viewer ({type(e).__name__}: {why}); "
@@ -196,13 +195,24 @@ def _viewer_executable() -> str | None:
     return str(exe) if exe.is_file() else None
 
 
-def blueprint():
-    """The default layout: the 3D world left; input, events and render images; the scalars."""
+def blueprint(poses: np.ndarray | None = None):
+    """The layout: the 3D world left (seen from behind and above the cameras of ``poses``, when
+    given); input, events and render images; the scalars; the time cursor follows the newest frame."""
     rr = import_rerun()
     rrb = rr.blueprint
+    eye = None
+    if poses is not None and len(poses) and np.all(np.isfinite(poses)):
+        from .depth import estimate_up
+
+        c = poses[:, :3, 3].mean(axis=0)
+        f = poses[:, :3, 2].mean(axis=0)
+        f = f / max(float(np.linalg.norm(f)), 1e-9)
+        up = estimate_up(poses)
+        eye = rrb.EyeControls3D(position=c - 2.5 * f + 2.0 * up, look_target=c + 1.5 * f, eye_up=up)
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="world", origin="world"),
+            rrb.Spatial3DView(name="world", origin="world", eye_controls=eye,
+                              contents=["+ world/**", "- world/camera/depth"]),  # no depth point cloud
             rrb.Vertical(
                 rrb.Horizontal(rrb.Spatial2DView(name="input RGB", origin="world/camera",
                                                  contents=["world/camera/rgb"]),
@@ -211,12 +221,15 @@ def blueprint():
                 rrb.Horizontal(rrb.Spatial2DView(name="events", origin="events"),
                                rrb.Spatial2DView(name="render RGB", origin="render/rgb"),
                                rrb.Spatial2DView(name="render depth", origin="render/depth")),
-                rrb.Horizontal(rrb.TimeSeriesView(name="tracking", origin="tracking"),
+                rrb.Horizontal(rrb.TimeSeriesView(name="tracking", origin="/",
+                                                  contents=["tracking/**", "frames/rgbd"]),
                                rrb.TimeSeriesView(name="error vs GT", origin="error")),
             ),
             column_shares=[3, 2],
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="frame", play_state="following"),
     )
 
 
@@ -232,6 +245,7 @@ class Recorder:
         self.est: list[np.ndarray] = []
         self.gt: list[np.ndarray] = []
         rr = self.rr
+        rec.send_blueprint(blueprint(world_poses))
         rec.log("world", _world_up(world_poses), static=True)
         rec.log("tracking/loss", rr.SeriesLines(names="tracking loss"), static=True)
         rec.log("tracking/event_share", rr.SeriesLines(names="event loss / loss"), static=True)
