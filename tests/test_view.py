@@ -241,3 +241,25 @@ def test_frames_csv_reader_and_helpers(tmp_path):
     dt, dr = pose_error(est, gt)
     assert dt == pytest.approx(5.0) and dr == pytest.approx(90.0)
     assert all(math.isnan(x) for x in pose_error(est, None))
+
+
+def test_view_of_a_run_still_going(tiny, tmp_path):
+    """A run directory before its end: no trajectory files yet, only checkpoints."""
+    import shutil
+
+    run = tmp_path / "going"
+    shutil.copytree(tiny["run"], run)
+    for name in ("traj.npz", "traj_est.txt", "traj_gt.txt", "summary.json", "mesh.ply", "frames.csv"):
+        (run / name).unlink(missing_ok=True)
+    (run / "ckpt" / "ckpt_000012.pt").unlink()  # as if between the checkpoints after 8 and 12 frames
+    rrd = tmp_path / "going.rrd"
+    r = cli("view", str(run), "--save", str(rrd))
+    assert "still running" in r.stdout and "8 frames" in r.stdout
+    rerun_cli("rrd", "verify", str(rrd))
+    c = chunks(rrd)
+    assert frames_of(c["/world/trajectory/est"]) == list(range(8))
+    strips = column(c["/world/trajectory/est"], "LineStrips3D:strips")
+    est = np.load(tiny["run"] / "traj.npz")["est"]
+    np.testing.assert_allclose(strips[-1][0], est[:8, :3, 3], atol=1e-5)  # the checkpoint's poses
+    assert frames_of(c["/world/mesh"]) == frames_of(c["/render/rgb"]) == [7]  # mesh of the checkpoint
+    assert "sensor_time" in c["/world/trajectory/est"][0].schema.names

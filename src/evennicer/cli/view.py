@@ -45,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
     res = replay(args.run_dir, sink, frames=args.frames, maps=not args.no_maps, say=say)
     rec = res.pop("rec")
     where = args.save or ("the web viewer" if args.web else "the rerun viewer")
-    text = (f"{res['frames']} frames, {res['checkpoints']} checkpoint render(s)"
+    text = (("still running: up to its last checkpoint, " if res["status"] == "running" else "")
+            + f"{res['frames']} frames, {res['checkpoints']} checkpoint render(s)"
             + (", final mesh" if res["final_mesh"] else "")
             + (f", lost at frame {res['lost_at']}" if res["lost_at"] is not None else "")
             + f" -> {where}" + "".join(f"\nnote: {n}" for n in res["notes"]))

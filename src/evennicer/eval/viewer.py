@@ -388,7 +388,7 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
     A <= f < B. ``maps``: render and mesh each checkpoint (needs the dataset and the SLAM layer).
     Returns what was logged: frames, checkpoints, whether the final mesh was."""
     say = say or (lambda s: None)
-    run = load_run(run_dir)
+    run = load_run_so_far(run_dir)
     a, b = frames
     keep = np.ones(len(run.est), bool)
     if a is not None:
@@ -441,7 +441,7 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
             if model is None:
                 notes.append(f"checkpoint {ckpts[step].name}: {why}")
             else:
-                last = step == len(run.est)
+                last = step == len(run.est) and (run.root / "mesh.ply").is_file()  # then mesh.ply is it
                 say(f"checkpoint {ckpts[step].name}: rendering frame {fid}"
                     + ("" if last else " and extracting its mesh"))
                 rgb, depth, mesh = map_views(model, cfg, camera, run.est[i], run.est[:step], mesh=not last)
@@ -465,8 +465,42 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         if (a is None or lost >= a) and (b is None or lost < b):
             ts = float(ds.timestamps[lost]) if ds is not None and 0 <= lost < len(ds) else None
             r.log_lost(lost, ts, run.summary.get("failed_at"), str(run.summary.get("fail_reason") or ""))
-    return {"run": str(run.root), "frames": logged, "checkpoints": maps_logged, "final_mesh": final_mesh,
+    return {"run": str(run.root), "status": run.summary.get("status", "completed"), "frames": logged,
+            "checkpoints": maps_logged, "final_mesh": final_mesh,
             "lost_at": lost, "notes": notes, "rec": rec}
+
+
+def load_run_so_far(run_dir: str | Path) -> RunData:
+    """:func:`load_run`, or for a run still going (no trajectory file yet) the trajectory of its
+    last checkpoint, with the dataset's timestamps."""
+    root = Path(run_dir)
+    try:
+        return load_run(root)
+    except DataError:
+        if (root / "traj.npz").exists() or (root / "traj_est.txt").exists() or not (root / "ckpt").is_dir():
+            raise
+    from ..slam.checkpoint import list_checkpoints, load_latest
+
+    if not list_checkpoints(root / "ckpt"):
+        raise DataError(f"{root}: no trajectory yet (no traj.npz and no checkpoint in ckpt/)")
+    st = load_latest(root / "ckpt")["run"]
+    n = len(st["frame_ids"])
+    if n == 0:
+        raise DataError(f"{root}: the last checkpoint holds no processed frame yet")
+    est = np.asarray(st["est"], np.float64).reshape(n, 4, 4)
+    gt = None
+    if all(g is not None for g in st["gt"]):
+        gt = np.asarray(st["gt"], np.float64).reshape(n, 4, 4)
+    fids = np.asarray(st["frame_ids"], np.int64)
+    from ..config import load_config
+
+    cfg = load_config(root / "config.yaml", None) if (root / "config.yaml").is_file() else None
+    run = RunData(root, fids.astype(np.float64), est, gt, np.asarray(st["rgbd"], bool), fids,
+                  {"status": "running"}, cfg)
+    ds = open_gt_dataset(run, None)
+    if ds is not None and int(fids.max()) < len(ds):
+        run.timestamps = np.asarray(ds.timestamps, np.float64)[fids]
+    return run
 
 
 def _checkpoint_steps(run: RunData) -> dict[int, Path]:
