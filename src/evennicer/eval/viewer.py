@@ -164,12 +164,7 @@ def open_recording(sink: Sink, name: str, save_hint: str = "--save FILE.rrd, or 
         print(f"web viewer: http://localhost:{sink.web_port or 9090}/?url={quote(uri, safe='')}", flush=True)
     else:
         require_display(save_hint)
-        try:
-            rr.spawn(recording=rec, executable_path=_viewer_executable())
-        except Exception as e:  # noqa: BLE001 - no viewer binary, no display, port in use, ...
-            why = (str(e).strip().splitlines() or [""])[0]
-            raise EvennicerError(f"cannot start the rerun viewer ({type(e).__name__}: {why}); "
-                                 f"save a recording instead ({save_hint})") from None
+        rec.connect_grpc(start_viewer(save_hint=save_hint))
     return rec
 
 
@@ -182,6 +177,37 @@ def require_display(save_hint: str) -> None:
     if sys.platform.startswith("linux") and not shown:
         raise EvennicerError("no display for the rerun viewer (neither DISPLAY nor WAYLAND_DISPLAY is set): "
                              f"save a recording instead ({save_hint})")
+
+
+def start_viewer(port: int = 9876, save_hint: str = "--save FILE.rrd", wait_s: float = 15.0) -> str:
+    """The native viewer's gRPC address: one listening on ``port`` already, or one started here,
+    detached, its output to /dev/null (so it holds no pipe of ours: `demo --viz` reads its runs'
+    output to the end)."""
+    import socket
+    import subprocess
+    import time
+
+    def listening() -> bool:
+        with socket.socket() as sock:
+            sock.settimeout(0.2)
+            return sock.connect_ex(("127.0.0.1", port)) == 0
+
+    if not listening():
+        exe = _viewer_executable()
+        if exe is None:
+            raise EvennicerError(f"rerun-sdk's viewer binary is missing; {INSTALL_HINT}")
+        p = subprocess.Popen([exe, f"--port={port}", "--expect-data-soon"], stdin=subprocess.DEVNULL,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        t0 = time.monotonic()
+        while not listening():
+            if p.poll() is not None:
+                raise EvennicerError(f"the rerun viewer exited at start (code {p.returncode}; run "
+                                     f"{exe} to see why); save a recording instead ({save_hint})")
+            if time.monotonic() - t0 > wait_s:
+                raise EvennicerError(f"the rerun viewer did not listen on port {port} within {wait_s:.0f} s; "
+                                     f"save a recording instead ({save_hint})")
+            time.sleep(0.1)
+    return f"rerun+http://127.0.0.1:{port}/proxy"
 
 
 def _viewer_executable() -> str | None:
