@@ -263,3 +263,37 @@ def test_view_of_a_run_still_going(tiny, tmp_path):
     np.testing.assert_allclose(strips[-1][0], est[:8, :3, 3], atol=1e-5)  # the checkpoint's poses
     assert frames_of(c["/world/mesh"]) == frames_of(c["/render/rgb"]) == [7]  # mesh of the checkpoint
     assert "sensor_time" in c["/world/trajectory/est"][0].schema.names
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_view_web_serves_the_viewer_until_interrupted(tiny):
+    import os
+    import signal
+    import time
+    import urllib.request
+
+    web, grpc = _free_port(), _free_port()
+    p = subprocess.Popen([sys.executable, "-m", "evennicer", "view", str(tiny["run"]), "--web", "--no-maps",
+                          "--web-port", str(web), "--grpc-port", str(grpc)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        first = p.stdout.readline()
+        assert first.startswith(f"web viewer: http://localhost:{web}/?url=rerun%2Bhttp%3A%2F%2F"), first
+        assert f"%3A{grpc}%2Fproxy" in first
+        deadline = time.monotonic() + 60
+        while "serving" not in p.stdout.readline():
+            assert time.monotonic() < deadline and p.poll() is None
+        page = urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10).read().decode()
+        assert "<html" in page.lower()
+    finally:
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=30)
+    assert rc == 0, p.stderr.read()[-2000:]

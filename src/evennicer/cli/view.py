@@ -24,6 +24,8 @@ def add_sink_args(p: argparse.ArgumentParser) -> None:
                    help="write a recording to FILE.rrd without any display (open it with `rerun FILE.rrd`)")
     g.add_argument("--web", action="store_true", help="serve the web viewer (prints its address)")
     p.add_argument("--web-port", type=int, default=None, help="web viewer port (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=None,
+                   help="port of the data server the web viewer reads (default 9876)")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -41,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
 
     import_rerun()  # the install hint before any work
     say = (lambda s: None) if (args.quiet or args.json) else (lambda s: print(s, flush=True))
-    sink = Sink(save=args.save, web=args.web, web_port=args.web_port)
+    sink = Sink(save=args.save, web=args.web, web_port=args.web_port, grpc_port=args.grpc_port)
     res = replay(args.run_dir, sink, frames=args.frames, maps=not args.no_maps, say=say)
     rec = res.pop("rec")
     where = args.save or ("the web viewer" if args.web else "the rerun viewer")
