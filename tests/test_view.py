@@ -182,8 +182,7 @@ def test_run_viz_save_streams_the_run_and_changes_nothing(tiny, tmp_path):
     cli("run", "synthetic/tiny", "--out", str(run), "--quiet", "--viz-save", str(rrd),
         *_sets([f"data.path={tiny['scene']}", *RUN_SET]))
     rerun_cli("rrd", "verify", str(rrd))
-    paths = entity_paths(rrd)
-    assert ENTITIES - {"/tracking/event_share"} <= paths
+    assert ENTITIES <= entity_paths(rrd)
     c = chunks(rrd)
     assert frames_of(c["/world/trajectory/est"]) == list(range(N_FRAMES))
     strips = column(c["/world/trajectory/est"], "LineStrips3D:strips")
@@ -192,6 +191,13 @@ def test_run_viz_save_streams_the_run_and_changes_nothing(tiny, tmp_path):
     assert frames_of(c["/render/rgb"]) == [3, 7, 11]
     assert frames_of(c["/world/mesh"]) == [3, 7, 11, 11]
     assert len(frames_of(c["/tracking/loss"])) == N_FRAMES - 1  # frame 0 is not tracked
+    # the event share streamed live is the one the run's frames.csv holds
+    stats = read_frames_csv(run / "frames.csv")
+    want = {f: s["event_loss"] / s["loss"] for f, s in stats.items()
+            if math.isfinite(s["event_loss"]) and math.isfinite(s["loss"]) and s["loss"]}
+    assert want and frames_of(c["/tracking/event_share"]) == sorted(want)
+    np.testing.assert_allclose([v[0] for v in column(c["/tracking/event_share"], "Scalars:scalars")],
+                               [want[f] for f in sorted(want)], rtol=1e-4)
     # watching does not change the run: the same trajectory as the run without --viz-save
     a = np.load(tiny["run"] / "traj.npz")["est"]
     b = np.load(run / "traj.npz")["est"]

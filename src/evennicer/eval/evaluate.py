@@ -138,23 +138,14 @@ def slam_model(run: RunData, ds, ckpt: str | Path | None = None):
     if not (run.root / "ckpt").is_dir():
         return None, "no ckpt/ folder in the run directory"
     try:
-        from ..data import SparseRGBD
         from ..device import select_device
-        from ..slam.checkpoint import load_checkpoint, load_latest
-        from ..slam.mapper import init_online_geometry
-        from ..slam.model import SceneModel
-        from ..slam.system import make_model, resolve_bound
+        from ..slam.checkpoint import load_checkpoint, load_latest, load_scene_model
     except ImportError as e:  # the SLAM layer is optional for eval
-        return None, f"SLAM layer unavailable ({e})"
+        return None, f"SLAM renderer unavailable ({e})"
     cfg = run.config
     try:
         ck = load_latest(run.root / "ckpt") if ckpt is None else load_checkpoint(ckpt)
-        device = select_device(cfg.device)
-        bound = resolve_bound(cfg, ds, SparseRGBD(ds, cfg.events.rgbd_every))
-        model = make_model(SceneModel, cfg, bound, device)
-        if cfg.decoders.geometry == "online":
-            init_online_geometry(model)
-        model.load_state_dict(ck["model"])
+        model = load_scene_model(cfg, ck, select_device(cfg.device))
     except EvennicerError as e:
         return None, f"cannot load the checkpoint ({e})"
     except (KeyError, RuntimeError) as e:

@@ -567,8 +567,12 @@ class LiveViewer:
             r.log_lost(t, ts, s.failed_at, s.fail_reason)
             return
         frame = slam.ds[t]
+        records = getattr(s, "records", None)  # the frames.csv rows, when the SLAM keeps them
+        stats = None
+        if records and records[-1].get("frame") == t:
+            stats = {k: math.nan if v is None else float(v) for k, v in records[-1].items()}
         r.log_frame(t, ts, s.est[-1], s.gt[-1], s.rgbd[-1], rgb=frame.rgb, depth=frame.depth,
-                    events=frame.events, loss=float(slam.last_loss))
+                    events=frame.events, stats=stats, loss=float(slam.last_loss))
         n = len(s.frame_ids)
         if self.maps and n % slam.cfg.output.ckpt_every == 0:
             rgb, depth, mesh = map_views(slam.model, slam.cfg, slam.camera, s.est[-1], s.est)
