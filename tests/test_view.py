@@ -39,20 +39,6 @@ def rerun_cli(*args: str) -> subprocess.CompletedProcess:
     return r
 
 
-def write_frames_csv(run: Path) -> None:
-    """A frames.csv as the run writes it (header and one row per processed frame), by hand."""
-    z = np.load(run / "traj.npz")
-    lines = ["frame,timestamp,rgbd,iters,loss,rgbd_loss,event_loss,n_rays"]
-    for k, (f, ts, rgbd) in enumerate(zip(z["frame_ids"], z["timestamps"], z["rgbd"])):
-        if k == 0:  # frame 0 is not tracked
-            lines.append(f"{f},{ts},1,0,,,,0")
-        elif rgbd:
-            lines.append(f"{f},{ts},1,3,{1 + k},{0.6 * (1 + k)},{0.4 * (1 + k)},64")
-        else:
-            lines.append(f"{f},{ts},0,3,{1 + k},,{1 + k},64")
-    (run / "frames.csv").write_text("\n".join(lines) + "\n")
-
-
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> dict:
     """A 64x48, 12-frame synthetic scene with events and an EvenNICER run (tau = 3) on it."""
@@ -63,8 +49,7 @@ def tiny(tmp_path_factory) -> dict:
     cli("events", str(scene), "--quiet")
     run = root / "run"
     cli("run", "synthetic/tiny", "--out", str(run), "--quiet", *_sets([f"data.path={scene}", *RUN_SET]))
-    if not (run / "frames.csv").is_file():
-        write_frames_csv(run)
+    assert (run / "frames.csv").is_file()  # the per-frame losses the viewer plots
     return {"root": root, "scene": scene, "run": run}
 
 
