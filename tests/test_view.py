@@ -288,3 +288,20 @@ def test_view_web_serves_the_viewer_until_interrupted(tiny):
         p.send_signal(signal.SIGINT)
         rc = p.wait(timeout=30)
     assert rc == 0, p.stderr.read()[-2000:]
+
+
+def test_run_resume_viz_save_starts_with_the_frames_done_before(tiny, tmp_path):
+    import shutil
+
+    run = tmp_path / "resumed"
+    shutil.copytree(tiny["run"], run)
+    for name in ("traj.npz", "traj_est.txt", "traj_gt.txt", "summary.json", "mesh.ply", "frames.csv"):
+        (run / name).unlink()
+    (run / "ckpt" / "ckpt_000012.pt").unlink()  # killed after the checkpoint at 8 frames
+    rrd = tmp_path / "resumed.rrd"
+    cli("run", str(run / "config.yaml"), "--out", str(run), "--resume", "--quiet", "--viz-save", str(rrd))
+    c = chunks(rrd)
+    assert frames_of(c["/world/trajectory/est"]) == list(range(8, N_FRAMES))
+    strips = column(c["/world/trajectory/est"], "LineStrips3D:strips")
+    assert len(strips[0][0]) == 9  # frames 0-7 from the checkpoint, then frame 8
+    np.testing.assert_allclose(strips[-1][0][-1], last_tum_position(run / "traj_est.txt"), atol=1e-5)

@@ -12,15 +12,18 @@ numbers, ``sensor_time``:
 * ``world/camera``: the estimated pose (transform + pinhole), with ``world/camera/rgb`` and
   ``world/camera/depth`` the input RGB-D on RGB-D frames (cleared on event-only frames);
   ``world/camera_gt``: the ground-truth frustum;
-* ``world/mesh``: the mesh at each checkpoint and the final ``mesh.ply`` (vertex colours);
+* ``world/mesh``: the mesh at each checkpoint (a replay: those ``ckpt/`` keeps, the last two) and
+  the final ``mesh.ply`` (vertex colours);
 * ``events/image``: the frame's event image (positive blue, negative red);
 * ``render/rgb``, ``render/depth``: the map rendered at the estimated pose at each checkpoint;
-* scalars ``tracking/loss``, ``tracking/event_share`` (event loss / loss, from ``frames.csv``),
+* scalars ``tracking/loss``, ``tracking/event_share`` (event loss / loss, from ``frames.csv`` or,
+  live, the SLAM's rows of it),
   ``error/translation_cm``, ``error/rotation_deg`` (estimate vs ground truth, unaligned: a run
   starts at the ground-truth pose), ``frames/rgbd`` (1 RGB-D, 0 event-only) and ``log`` lines;
 * ``world/lost``: a red marker at the last estimated position, at the frame where tracking was
   lost, labelled F(n).
 
+A run directory still going (no trajectory file yet) replays up to its last checkpoint.
 ``rerun`` is imported only when a recording is made.
 """
 
@@ -557,6 +560,11 @@ class LiveViewer:
         ids = np.asarray(slam.schedule, np.int64)
         sensor = _sensor_timeline(np.asarray(slam.ds.timestamps)[ids], ids)
         self.r = Recorder(self.rec, slam.camera, poses[ids] if poses is not None else None, sensor)
+        s = slam.state  # a resumed run: the trajectories start with the frames done before
+        k = len(s.est) if s.status == "lost" else len(s.est) - 1  # a lost frame is not in s.est
+        self.r.est = [np.asarray(e)[:3, 3].copy() for e in s.est[:k]]
+        if all(g is not None for g in s.gt[:k]):
+            self.r.gt = [np.asarray(g)[:3, 3].copy() for g in s.gt[:k]]
         return self.r
 
     def on_frame(self, slam, t: int) -> None:
@@ -580,13 +588,11 @@ class LiveViewer:
             r.log_mesh(mesh)
 
     def finish(self, run_dir: str | Path, summary: dict) -> None:
-        """After the run wrote its outputs: the final mesh and render at the last frame."""
-        if self.r is None:
-            return
+        """After the run wrote its outputs: the final mesh.ply at the last frame; closes."""
         from .mesh import load_mesh
 
         mesh_path = Path(run_dir) / "mesh.ply"
-        if mesh_path.is_file():
+        if self.r is not None and mesh_path.is_file():
             try:
                 self.r.log_mesh(load_mesh(mesh_path))
             except DataError:
