@@ -305,3 +305,23 @@ def test_run_resume_viz_save_starts_with_the_frames_done_before(tiny, tmp_path):
     strips = column(c["/world/trajectory/est"], "LineStrips3D:strips")
     assert len(strips[0][0]) == 9  # frames 0-7 from the checkpoint, then frame 8
     np.testing.assert_allclose(strips[-1][0][-1], last_tum_position(run / "traj_est.txt"), atol=1e-5)
+
+
+def test_layers_viewer_imports_eval_and_below_and_slam_never_the_viewer():
+    import ast
+
+    src = Path(__file__).resolve().parents[1] / "src" / "evennicer"
+
+    def imported(path: Path) -> set[str]:
+        out = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                out.add((node.module or "").split(".")[0])
+            elif isinstance(node, ast.Import):
+                out |= {a.name.split(".")[0] for a in node.names}
+        return out
+
+    viewer = imported(src / "eval" / "viewer.py")
+    assert not viewer & {"cli", "bench"}, viewer
+    for path in (src / "slam").rglob("*.py"):
+        assert not imported(path) & {"eval", "cli", "bench", "rerun"}, path

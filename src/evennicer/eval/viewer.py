@@ -14,7 +14,7 @@ numbers, ``sensor_time``:
   ``world/camera_gt``: the ground-truth frustum;
 * ``world/mesh``: the mesh at each checkpoint (a replay: those ``ckpt/`` keeps, the last two) and
   the final ``mesh.ply`` (vertex colours);
-* ``events/image``: the frame's event image (positive blue, negative red);
+* ``events/image``: the frame's event image (positive blue, negative red), for runs with events;
 * ``render/rgb``, ``render/depth``: the map rendered at the estimated pose at each checkpoint;
 * scalars ``tracking/loss``, ``tracking/event_share`` (event loss / loss, from ``frames.csv`` or,
   live, the SLAM's rows of it),
