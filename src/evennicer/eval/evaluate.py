@@ -130,30 +130,39 @@ def _gt_mesh_path(ds, gt_mesh: str | Path | None) -> Path | None:
     return None
 
 
-def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
-    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why).
-
-    Imports the SLAM layer only here (eval must not need it at import time)."""
+def slam_model(run: RunData, ds, ckpt: str | Path | None = None):
+    """(the run's scene model loaded from checkpoint ``ckpt`` (default: the last one), "") or
+    (None, why). Imports the SLAM layer only here (eval must not need it at import time)."""
     if run.config is None:
         return None, "no config.yaml in the run directory"
     if not (run.root / "ckpt").is_dir():
         return None, "no ckpt/ folder in the run directory"
     try:
-        import torch
-
         from ..device import select_device
-        from ..slam.checkpoint import load_latest, load_scene_model
-        from ..slam.render import render_image
+        from ..slam.checkpoint import load_checkpoint, load_latest, load_scene_model
     except ImportError as e:  # the SLAM layer is optional for eval
         return None, f"SLAM renderer unavailable ({e})"
     cfg = run.config
     try:
-        ck = load_latest(run.root / "ckpt")
+        ck = load_latest(run.root / "ckpt") if ckpt is None else load_checkpoint(ckpt)
         model = load_scene_model(cfg, ck, select_device(cfg.device))
     except EvennicerError as e:
         return None, f"cannot load the checkpoint ({e})"
     except (KeyError, RuntimeError) as e:
         return None, f"checkpoint does not match the config ({type(e).__name__}: {str(e)[:200]})"
+    return model, ""
+
+
+def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
+    """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why)."""
+    model, why = slam_model(run, ds)
+    if model is None:
+        return None, why
+    import torch
+
+    from ..slam.render import render_image
+
+    cfg = run.config
 
     def render(c2w: np.ndarray, camera: PinholeCamera) -> np.ndarray:
         with torch.no_grad():
