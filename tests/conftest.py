@@ -21,12 +21,16 @@ def shared_data() -> Path:
     return SHARED
 
 
+def _shared_folder(shared_data: Path, name: str) -> Path:
+    p = shared_data / name
+    if not p.is_dir():
+        pytest.skip(f"../shared/data/{name} not present")
+    return p
+
+
 @pytest.fixture
 def tum_slice(shared_data) -> Path:
-    p = shared_data / "tum_fr1_rpy_head"
-    if not p.is_dir():
-        pytest.skip("TUM slice not present")
-    return p
+    return _shared_folder(shared_data, "tum_fr1_rpy_head")
 
 
 @pytest.fixture
@@ -39,7 +43,4 @@ def ecd_events(shared_data) -> Path:
 
 @pytest.fixture
 def tum_300(shared_data) -> Path:
-    p = shared_data / "tum_fr1_rpy_300"
-    if not p.is_dir():
-        pytest.skip("TUM 300-frame slice not present")
-    return p
+    return _shared_folder(shared_data, "tum_fr1_rpy_300")

@@ -39,14 +39,17 @@ def test_events_on_the_run_grid(tum_slice, tmp_path):
 def test_evennicer_preset_completes_30_real_frames_with_finite_losses(tum_300, tmp_path):
     """tum/cpu_evennicer_tau3 on the first 30 frames: completes, every tracked frame's loss (and
     its RGB-D and event parts where present) is finite, and the estimated bound grew with the
-    camera's view (logged, in summary.json)."""
+    camera's view (logged, in summary.json). Fewer iterations than the preset's, for CI's time:
+    the data path (holes, far depth, growth, events on the run's grid) is the same."""
     ev = tmp_path / "ev"
     assert cli_main(["events", str(tum_300), "--out", str(ev), "--grid", "run", "--quiet",
                      "--config", "tum/cpu_evennicer_tau3", "--num-frames", "30", "--mode", "pairs"]) == 0
     out = tmp_path / "run"
     rc = cli_main(["run", "tum/cpu_evennicer_tau3", "--out", str(out), "--quiet",
                    "--set", f"data.path={tum_300}", "--set", "data.num_frames=30",
-                   "--set", f"data.events_path={ev / 'event_images.h5'}"])
+                   "--set", f"data.events_path={ev / 'event_images.h5'}",
+                   "--set", "mapping.iters_first=60", "--set", "mapping.iters=8",
+                   "--set", "tracking.iters=8", "--set", "events.sparse_pixels=200"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["frames_processed"] == 30

@@ -192,12 +192,17 @@ def _tiny_model(backend="numba", **dec):
     return SceneModel(gcfg, DecodersConfig(fourier_scale=3.0, **dec), scene_bound(gcfg), seed=0)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_stage_semantics(backend):
+def _random_grids_model(backend):
     m = _tiny_model(backend)
     with torch.no_grad():
         for _, p in m.grids.items():
             p.normal_(0, 0.5)
+    return m
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_stage_semantics(backend):
+    m = _random_grids_model(backend)
     pts = torch.rand(64, 3) * 0.9 + 0.05
     r_mid, c_mid = m.query(pts, "middle")
     r_fine, _ = m.query(pts, "fine")
@@ -233,10 +238,7 @@ def test_outside_points_are_empty():
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_grow_keeps_values_in_place_and_extends_the_bound(backend):
-    m = _tiny_model(backend)
-    with torch.no_grad():
-        for _, p in m.grids.items():
-            p.normal_(0, 0.5)
+    m = _random_grids_model(backend)
     pts = torch.rand(200, 3, generator=torch.Generator().manual_seed(3)) * 1.2 + 0.03
     before = {lv: m.features(pts, lv).clone() for lv in ("middle", "fine", "color")}
     raw0, rgb0 = m.query(pts, "color")
