@@ -302,7 +302,7 @@ class Tracker:
                 ev = self._evaluate(pose.c2w(), rgbd_f, terms, n_iters)
             if ev is not None:
                 any_rays = True
-                if finite(ev) and float(ev.sel) < best_sel:
+                if not ev.non_finite() and float(ev.sel) < best_sel:
                     best, best_sel, best_ev = pose.snapshot(), float(ev.sel), ev.detached()
         T = pose.matrix(best)
         notes = [f"{k} non-finite in {v} of {n_iters} iterations (steps skipped)"
