@@ -59,6 +59,6 @@ def main(args: argparse.Namespace) -> int:
             while True:
                 time.sleep(3600)
         except KeyboardInterrupt:
-            pass
+            return 0  # the served recording lives in this process: no viewer to flush it to
     close_recording(rec)
     return 0
