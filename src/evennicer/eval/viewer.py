@@ -43,7 +43,6 @@ from ..geometry import PinholeCamera
 from .evaluate import RunData, load_run, open_gt_dataset, slam_model
 
 INSTALL_HINT = 'the viewer needs rerun-sdk: pip install -e ".[viz]" (bash scripts/setup.sh installs it)'
-FRAMES_CSV_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays")
 APP_ID = "evennicer"
 
 
@@ -68,8 +67,10 @@ def read_frames_csv(path: str | Path) -> dict[int, dict[str, float]] | None:
         reader = csv.DictReader(fh)
         missing = [c for c in ("frame", "loss") if c not in (reader.fieldnames or [])]
         if missing:
+            from ..slam.system import FRAME_COLUMNS
+
             raise DataError(f"{p}: no column {', '.join(missing)} (expected the header "
-                            f"{','.join(FRAMES_CSV_COLUMNS)})")
+                            f"{','.join(FRAME_COLUMNS)})")
         for k, row in enumerate(reader, start=2):
             vals: dict[str, float] = {}
             for name, cell in row.items():
