@@ -2,14 +2,13 @@
 # camera.yaml gives the intrinsics and its meta.json the bound. Reduced from the paper's Replica
 # values (configs/replica/replica.yaml) so that a 300-frame run fits a 2-core CPU:
 #   rendering 16 + 8 samples (paper 32 + 16); tracking edge 20 px (paper 100 px at 1200x680);
-#   mapping 30 iterations (paper 60) of 1000 pixels (the paper's; 500 gave 2.05 cm ATE and 81 %
-#   completion on room0, 1000 gives 1.31 cm and 88 %: docs/benchmarks.md, SLAM accuracy),
-#   first frame 600 (paper 1500; 300 left the first map far from converged),
+#   mapping 30 iterations (paper 60) of 1000 pixels (the paper's; 500 left the map incomplete:
+#   docs/design.md), first frame 600 (paper 1500; 300 left the first map far from converged),
 #   final refinement 100 iterations (paper 300); geometry decoders: our pretrained file
 #   (`evennicer pretrain-decoders`, Fourier scale 5), the paper's are not obtainable.
 # Not in NICE-SLAM: a soft occupancy BCE along the mapping rays (mapping.w_occupancy, tau 1.5 cm).
-# Without it the depth rendered at a mapped frame's GT pose is 3-4.6 cm off and hardly changes
-# with the pose, and the tracker drifts (docs/benchmarks.md, SLAM accuracy).
+# Without it the depth rendered at a mapped frame's GT pose is centimetres off and hardly changes
+# with the pose, and the tracker drifts (docs/design.md, "Soft occupancy BCE in mapping").
 data:
   dataset: synthetic
   path: data/synthetic/room0
