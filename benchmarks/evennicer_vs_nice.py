@@ -18,8 +18,8 @@ of the completed runs plus F(n) for each lost one, and a verdict line per scene 
 completed seeds (the seeds ``nice_x`` lost are counted beside it).
 
 Methods (``--methods``; presets in src/evennicer/configs/synthetic/):
-  nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation (§7.5 b)
-  nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ... (§7.5 a)
+  nice_x    NICE-SLAM, τ = 5, intermediate frames by constant-speed extrapolation
+  nice_s    NICE-SLAM, τ = 5, the sub-sampled stream 0, τ, 2τ, ...
   default   EvenNICER, our default mode (sparse log-intensity loss, map-rendered reference,
             rotation only on event-only frames, samples placed by the last RGB-D depth warped
             to the guess, the pruning pass of every 4th iteration reused by the next three)
@@ -34,9 +34,8 @@ from __future__ import annotations
 
 import os
 
-# On a shared, oversubscribed CPU, OpenMP's spinning barriers make 2-thread torch ~40x slower
-# than 1 thread (measured: 44 ms vs 1 ms for a 3600x32 @ 32x32 matmul at load 18). Passive
-# waiting must be set before torch loads.
+# On a shared, oversubscribed CPU, OpenMP's spinning barriers make 2-thread torch many times slower
+# than 1 thread. Passive waiting must be set before torch loads.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402

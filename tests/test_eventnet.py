@@ -58,8 +58,8 @@ def write_shift_scene(root: Path, frames: int = 16, h: int = 48, w: int = 64, se
 
 
 def authors_state_dict(base: int = 64, heads: int = 2, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Key names and shapes of milesial's UNet / the authors' UNet_2heads, written out from the
-    reference's §8.1 (not from our module), with random values."""
+    """Key names and shapes of milesial's UNet / the authors' UNet_2heads, written out from
+    milesial's U-Net (not from our module), with random values."""
     g = torch.Generator().manual_seed(seed)
     sd: dict[str, torch.Tensor] = {}
 
@@ -115,7 +115,7 @@ def test_unet_paper_size_matches_reference():
     net = EventUNet(base=64, heads=2)
     enc = sum(count_parameters(getattr(net, n)) for n in ("inc", "down1", "down2", "down3", "down4"))
     head = sum(count_parameters(getattr(net, n)) for n in ("up1", "up2", "up3", "up4", "outc"))
-    assert abs(count_parameters(net) / 1e6 - 25.1) < 0.05  # reference §8.1: about 25.1 M
+    assert abs(count_parameters(net) / 1e6 - 25.1) < 0.05  # the base-64 2-head U-Net: about 25.1 M
     assert abs(enc / 1e6 - 9.4) < 0.05 and abs(head / 1e6 - 7.85) < 0.05
 
 

@@ -28,7 +28,7 @@ from evennicer.slam.model import (
 
 BACKENDS = ["numba", "grid_sample"]
 
-# reference §3.2: config bound, enlarged hi, (z, y, x) shapes of middle, fine/color, coarse
+# NICE-SLAM's Replica grids: config bound, enlarged hi, (z, y, x) shapes of middle, fine/color, coarse
 REPLICA = {
     "room0": ([[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]], [8.94, 5.76, 3.54], (22, 28, 37), (44, 56, 74),
               (7, 8, 11)),

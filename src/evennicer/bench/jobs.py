@@ -34,7 +34,7 @@ def _tail(text: str, n: int = 3) -> str:
 def threads_per_job(jobs: int) -> int | None:
     """CPU threads for each of ``jobs`` concurrent local jobs (None = leave torch's default).
     Without it every subprocess starts one OpenMP thread per core and they oversubscribe the
-    machine, which on 2 cores made torch up to 40x slower (docs/benchmarks.md, SLAM speed)."""
+    machine, which on 2 cores makes torch many times slower."""
     if jobs <= 1:
         return None
     return max(1, (os.cpu_count() or 1) // jobs)

@@ -22,12 +22,12 @@ from ..errors import EvennicerError, RunError
 from .common import add_output_args, emit
 
 # (scene, runs) per size. Frames / resolution / iterations are chosen so that the whole demo takes
-# a few minutes on 2 CPU cores; the measured time is in docs/benchmarks.md.
+# a few minutes on 2 CPU cores (docs/benchmarks.md, "Demo").
 SIZES = {
     "default": {
         "synth": {"preset": "room0", "frames": 40, "width": 160, "height": 90, "seed": 0, "speed": 2.0},
         "config": "synthetic/demo",
-        # ESIM at 8 fixed sub-frames per interval instead of adaptive sampling: 5x cheaper here
+        # ESIM at 8 fixed sub-frames per interval instead of adaptive sampling: several times cheaper
         "events_args": ["--upsample", "8"],
     },
     "tiny": {

@@ -1,6 +1,6 @@
 """``evennicer pretrain-decoders``: learn shared middle/fine geometry decoders on synthetic rooms.
 
-Auto-decoder training (reference §4.6 B) on procedural scenes built in memory (no files), then
+Auto-decoder training on procedural scenes built in memory (no files), then
 optionally a check on held-out scenes: fresh grids fitted with the decoders frozen, pretrained
 against random decoders. Writes the weight file read by ``decoders.geometry: pretrained``.
 """

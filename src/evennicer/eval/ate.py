@@ -26,7 +26,7 @@ def _trajectory(poses: np.ndarray, timestamps: np.ndarray):
 
 
 def valid_pose_mask(poses: np.ndarray) -> np.ndarray:
-    """(N,) bool: poses with only finite entries (ScanNet-style GT gaps are masked, §11.2)."""
+    """(N,) bool: poses with only finite entries (ScanNet-style GT gaps are masked)."""
     return np.all(np.isfinite(np.asarray(poses).reshape(len(poses), -1)), axis=1)
 
 

@@ -1,4 +1,4 @@
-"""Depth L1 on random virtual views rendered from the GT and reconstructed meshes (§11.3), headless.
+"""Depth L1 (NICE-SLAM's protocol) on random virtual views of the GT and reconstructed meshes, headless.
 
 The original renders with Open3D's Visualizer (needs an OpenGL window); here both meshes are ray
 cast with Open3D's ``RaycastingScene``. View sampler as the original: camera centres uniform in the

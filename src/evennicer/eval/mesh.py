@@ -1,4 +1,4 @@
-"""3-D reconstruction metrics by the NICE-SLAM protocol (reference §11.3, §11.4).
+"""3-D reconstruction metrics by the NICE-SLAM protocol.
 
 Both meshes are culled to what the ground-truth cameras saw (faces with no vertex inside any GT
 frustum are removed, after subdividing long edges so that big flat triangles of a synthetic room

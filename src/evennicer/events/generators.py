@@ -1,9 +1,9 @@
 """Event generators: ``f(ref (B,3,h,w), cur (B,3,h,w)) -> (B,2,h,w)`` [negative, positive]
 counts, differentiable with respect to ``cur``. Two implementations:
 
-* :class:`AnalyticEventGenerator`: the closed-form ESIM count without flooring (reference §8.5 (1)),
+* :class:`AnalyticEventGenerator`: the closed-form ESIM count without flooring,
   no parameters, no domain gap.
-* :class:`~evennicer.events.unet.EventUNet`: the paper's Event-Net (reference §8.1), with weights
+* :class:`~evennicer.events.unet.EventUNet`: the paper's Event-Net, with weights
   trained by ``evennicer train-eventnet``; a default set ships in ``evennicer/assets``.
 
 :func:`build_generator` makes the tracker's generator from an :class:`EventsConfig`: frozen
@@ -52,7 +52,7 @@ def log_gray(rgb: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
 
 
 class AnalyticEventGenerator(nn.Module):
-    """Closed-form event counts of one brightness change (reference §8.5 (1)):
+    """Closed-form event counts of one brightness change:
 
     ``dL = ln(gray(cur) + eps) - ln(gray(ref) + eps)``; ``[neg, pos] = [relu(-dL), relu(dL)] / C``.
 

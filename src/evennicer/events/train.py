@@ -1,4 +1,4 @@
-"""Event-Net training (``evennicer train-eventnet``), reference §8.3 and §8.5 (2).
+"""Event-Net training (``evennicer train-eventnet``).
 
 Training pairs are ``(I_k, I_{k+g})`` with the gap ``g`` drawn uniformly from ``1..tau_max``;
 the target is the sum of the event images of the intervals ``k+1..k+g`` (what the tracker
@@ -136,7 +136,7 @@ def _point_sample(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
 
 
 def scaled_size(h: int, w: int, scale: float) -> tuple[int, int]:
-    """The tracker's event size: ``(int(s H), int(s W))`` (reference §7.3 step 2)."""
+    """The tracker's event size: ``(int(s H), int(s W))`` (EvenNICER-SLAM's event scale s)."""
     return (h, w) if scale >= 1.0 else (int(scale * h), int(scale * w))
 
 

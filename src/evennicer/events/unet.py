@@ -1,4 +1,4 @@
-"""Event-Net: the U-Net event generator of EvenNICER-SLAM (reference §8.1).
+"""Event-Net: the U-Net event generator of EvenNICER-SLAM.
 
 The layout follows the milesial Pytorch-UNet code the authors used, including its parameter
 names, so that a state dict saved by the authors' ``UNet_2heads`` (base width 64) loads:
@@ -14,7 +14,7 @@ Other namings of the second decoder are renamed by :func:`load_authors_state_dic
 
 Inputs are RGB in [0, 1] without other normalisation: ``x = cat([ref, cur], 1)`` (B, 6, h, w).
 Outputs: ``events`` (B, 2, h, w) linear counts [negative, positive]; with two heads the
-prediction is ``events * sigmoid(head2)[:, 1:2]`` (the tracker's soft gating, §7.3 step 6),
+prediction is ``events * sigmoid(head2)[:, 1:2]`` (the tracker's soft gating),
 times ``out_scale`` (1 for the authors' weights; the area factor for ours, see ``train.py``).
 """
 

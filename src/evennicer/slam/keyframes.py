@@ -1,4 +1,4 @@
-"""Keyframes and the mapping window (reference §10.2-§10.3).
+"""Keyframes and the mapping window (NICE-SLAM's).
 
 A keyframe is a mapped RGB-D frame kept for later windows: its image, depth and estimated
 pose (updated by bundle adjustment). Frame 0 is always the first keyframe; afterwards a mapped
@@ -12,7 +12,7 @@ keyframe, then the current frame (``CURRENT``). Selection methods:
 * ``overlap`` (NICE-SLAM): 100 random pixels of the current frame, 16 points per ray uniformly in
   [0.8 D, D + 0.5], projected into every keyframe with its estimated pose; keyframes with some
   points inside (20 px margin, in front) are candidates, chosen **at random** (the original
-  sorts and then shuffles, §14 item 18);
+  sorts and then shuffles, which discards the order);
 * ``overlap_topk``: the same candidates, the ``k`` with the largest overlap;
 * ``global``: ``k`` random keyframes.
 """

@@ -1,4 +1,4 @@
-"""RGB-D losses of the tracker and the mapper (reference §6.3, §10.4).
+"""RGB-D losses of the tracker and the mapper (NICE-SLAM's).
 
 Both are *sums* over rays, as in NICE-SLAM, so their scale depends on the pixel count (Adam is
 nearly invariant to it). Pure functions of tensors; no model, no config objects.

@@ -1,4 +1,4 @@
-"""The mapper (NICE-SLAM's fine mapper, reference §10).
+"""The mapper (NICE-SLAM's fine mapper).
 
 One call optimises the scene model on a window of frames (selected keyframes + the last keyframe
 + the current frame): ``pixels // len(window)`` random pixels per frame (with replacement, full
@@ -14,15 +14,15 @@ fine       0.005   0.005   0       0
 color      0.005   0.005   0.005   0.005
 =========  ======  ======  ======  ==============
 
-Online-learned geometry decoders (``decoders.geometry: online``, reference §4.6 A) get
+Online-learned geometry decoders (``decoders.geometry: online``) get
 ``decoders.lr`` × lr_factor: the middle decoder in the middle and colour stages, the fine decoder
 in the fine and colour stages, until ``decoders.freeze_after_calls`` calls have been made.
 
 Bundle adjustment (``mapping.ba``, more than 4 keyframes): the window's poses except the oldest
 keyframe are optimised in the colour stage at ``ba_cam_lr`` (not scaled). Frustum feature
-selection (§10.5): only grid vertices inside the current frustum with z <= D + 0.5, or within
+selection (NICE-SLAM's): only grid vertices inside the current frustum with z <= D + 0.5, or within
 0.5 m of the camera, are updated (their gradient is masked; with a fresh Adam per call this is
-the same as optimising only those entries). The final colour refinement (§10.2) runs
+the same as optimising only those entries). The final colour refinement runs
 ``refine_outer`` calls of ``refine_iters / refine_outer`` iterations on a doubled window with the
 frustum selection off and every decoder frozen. Only RGB-D frames ever reach the mapper.
 """
@@ -92,7 +92,7 @@ def ba_active(cfg: MappingConfig, n_keyframes: int) -> bool:
 def frustum_mask(points: np.ndarray, camera: PinholeCamera, c2w: np.ndarray,
                  depth: np.ndarray, near_radius: float = 0.5, depth_margin: float = 0.5
                  ) -> np.ndarray:
-    """Reference §10.5: points (M, 3) world -> (M,) bool. Kept when inside the image
+    """NICE-SLAM's frustum feature selection: points (M, 3) world -> (M,) bool. Kept when inside the image
     (0 < u < W, 0 < v < H), in front, with z <= D(u, v) + depth_margin (D bilinear, zero depths
     replaced by the image's maximum), or when within ``near_radius`` of the camera centre."""
     h, w = depth.shape
@@ -177,7 +177,7 @@ class Mapper:
 
     def refine(self, model, rgb: np.ndarray, depth: np.ndarray, c2w: np.ndarray,
                keyframes: list[Keyframe]) -> np.ndarray:
-        """Final colour refinement around the last mapped RGB-D frame (§10.2)."""
+        """Final colour refinement around the last mapped RGB-D frame."""
         cfg = self.cfg
         per = cfg.refine_iters // cfg.refine_outer
         for _ in range(cfg.refine_outer):

@@ -1,4 +1,4 @@
-"""Mesh extraction (reference §11.1): marching cubes of the occupancy at level 0 over the bound,
+"""Mesh extraction (NICE-SLAM's): marching cubes of the occupancy at level 0 over the bound,
 culled to space seen by the cameras, coloured by the colour decoder, small pieces removed."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Auto-decoder pretraining of the shared middle and fine geometry decoders (reference §4.6 B).
+"""Auto-decoder pretraining of the shared middle and fine geometry decoders.
 
 Every training scene (procedural rooms from :mod:`evennicer.data.synth`, seeds disjoint from the
 evaluation seeds) gets its own middle (0.32 m) and fine (0.16 m) feature grids; the grids of all

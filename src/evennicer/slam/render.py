@@ -1,4 +1,4 @@
-"""Volume renderer for occupancy fields (reference §5): ray samples, compositing, images.
+"""Volume renderer for occupancy fields (NICE-SLAM's): ray samples, compositing, images.
 
 Rays come from :func:`evennicer.geometry.camera_rays` (OpenCV, camera z = 1), so the ray
 parameter ``z`` is z-depth and compares directly with depth maps. Everything runs in the dtype
@@ -59,7 +59,7 @@ def ray_box_exit(rays_o: torch.Tensor, rays_d: torch.Tensor, bound: torch.Tensor
 def sample_depths(far_bb: torch.Tensor, depth: torch.Tensor | None, cfg: RenderingConfig,
                   depth_max: float | torch.Tensor | None = None,
                   generator: torch.Generator | None = None) -> torch.Tensor:
-    """Sorted ray parameters z (N, S) (reference §5.2).
+    """Sorted ray parameters z (N, S).
 
     far_bb (N,): box exit distance. depth (N,) or None (then 0.01 m to the box exit, uniform only).
     With depth: ``n_samples`` uniform from near_factor * d to min(far_bb, far_factor * max d) and
@@ -106,7 +106,7 @@ def alpha_transmittance(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def composite(raw: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor) -> RenderOut:
-    """Occupancy compositing (reference §5.3). raw (N, S), rgb (N, S, 3), z (N, S).
+    """Occupancy compositing (NICE-SLAM's). raw (N, S), rgb (N, S, 3), z (N, S).
 
     alpha = sigmoid(10 raw); w_i = alpha_i prod_{j<i} (1 - alpha_j + 1e-10) (exclusive);
     depth = sum w z, colour = sum w rgb (no sigmoid), variance = sum w (z - depth)^2.

@@ -7,8 +7,8 @@
 # event loss of its default mode.
 # Eval: 200k points per mesh (the paper), 50 depth-L1 views of 200x200 px (the paper: 1000 of
 # 500x500), PSNR/SSIM on 5 frames.
-# `evennicer bench paper-synthetic --jobs 2` (or --executor ray [--address HOST:PORT]): 6932 s
-# measured on 2 CPU cores (docs/benchmarks.md).
+# `evennicer bench paper-synthetic --jobs 2` (or --executor ray [--address HOST:PORT]); its
+# tables and time: docs/benchmarks.md, "Evaluation and benchmark sweeps".
 name: paper-synthetic
 description: 8 synthetic presets (160x90, 40 frames) x tau {1,3,5} x {nice, evennicer} x 3 seeds
 scenes:

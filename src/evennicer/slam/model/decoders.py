@@ -1,4 +1,4 @@
-"""NICE-SLAM decoders (reference §4): middle / fine occupancy MLPs, colour MLP, optional coarse.
+"""NICE-SLAM decoders: middle / fine occupancy MLPs, colour MLP, optional coarse.
 
 Module and parameter names follow NICE-SLAM's ``MLP`` (``embedder._B``, ``pts_linears.i``,
 ``fc_c.i``, ``output_linear``) so its published ``middle_fine.pt`` / ``coarse.pt`` load directly
@@ -206,7 +206,7 @@ class NiceDecoders(nn.Module):
 
 
 def split_nice_state(model_sd: dict[str, torch.Tensor], kind: str) -> dict[str, dict[str, torch.Tensor]]:
-    """NICE-SLAM checkpoint ``ckpt['model']`` -> per-decoder state dicts (reference §4.6).
+    """NICE-SLAM checkpoint ``ckpt['model']`` -> per-decoder state dicts.
 
     kind 'middle_fine': ``decoder.coarse.*`` -> middle, ``decoder.fine.*`` -> fine.
     kind 'coarse': ``decoder.*`` -> coarse. Keys containing ``encoder`` are skipped.

@@ -93,7 +93,7 @@ def estimate_bound(depths: Sequence[np.ndarray], poses: Sequence[np.ndarray], ca
 
 def level_bound(bound: torch.Tensor, level: str) -> torch.Tensor:
     """Bound (3, 2) of a level. The coarse level is the bound scaled by 2 about the world origin
-    (NICE-SLAM's quirk, reference §3.1)."""
+    (NICE-SLAM's quirk)."""
     return bound * COARSE_ENLARGE if level == "coarse" else bound
 
 

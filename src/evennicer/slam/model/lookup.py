@@ -7,7 +7,7 @@ padding_mode='border', align_corners=True)`` on a 5-D input:
 * ``numba``: a single-threaded CPU kernel (forward, with the point Jacobian when the points
   require grad, and backward to the grid) wrapped in a ``torch.autograd.Function``.
   Single-threaded on purpose: on the shared 2-core machines a 2-thread numba region next to
-  torch's OpenMP pool was 5-10x slower (stragglers), and the serial kernel already beats
+  torch's OpenMP pool was several times slower (stragglers), and the serial kernel already beats
   grid_sample. The point Jacobian is made only when the points require grad, and the grid
   gradient only when the grid does, so tracking (frozen map, gradient to the pose through the
   points) pays for the point gradient alone.
@@ -88,8 +88,8 @@ def _weights(fx, fy, fz):
 
 
 # The kernels index the grid as rows g (D*H*W, C) and take one row view per corner, so the channel
-# loops run over contiguous rows (the flat-index kernels before were 1.8-2.8x slower in
-# benchmarks/slam_speed.py, docs/benchmarks.md). Corner rows of node b: b, b+1 (x), b+W (y), b+H*W (z).
+# loops run over contiguous rows (faster than flat indexing; docs/design.md). Corner rows of node
+# b: b, b+1 (x), b+W (y), b+H*W (z).
 
 
 @njit(fastmath=True, cache=True)

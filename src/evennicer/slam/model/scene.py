@@ -1,6 +1,6 @@
-"""``SceneModel``: feature grids + decoders, queried per point and stage (reference §4.4, §5.1).
+"""``SceneModel``: feature grids + decoders, queried per point and stage.
 
-One trilinear lookup per point per level, shared by all decoders (reference §15 item 7): the
+One trilinear lookup per point per level, shared by all decoders: the
 middle feature is sampled once and fed to the middle decoder and, detached, to the fine decoder.
 """
 
@@ -160,8 +160,8 @@ class SceneModel(nn.Module):
         """Stage 'fine', screened (the tracker's pruning pass, ``rendering.prune_screen``): the
         middle decoder everywhere, the fine lookup and residual only where the middle raw
         occupancy is >= ``screen``. Below it alpha_middle = sigmoid(10 raw) is tiny (2e-35 at
-        -8); the points kept out are free space, whose fine occupancy ``benchmarks/slam_speed.py
-        --scene`` prints (at most -2.12 on room0, docs/benchmarks.md). Occupancy (N,), zeros."""
+        -8); the points kept out are free space, whose largest fine occupancy ``benchmarks/slam_speed.py
+        --scene`` prints (docs/benchmarks.md, "SLAM speed"). Occupancy (N,), zeros."""
         dec = self.decoders
         f_mid = self.features(points, "middle", grids)
         with _autocast(points, autocast_bf16):
