@@ -96,3 +96,33 @@ def test_bundled_configs_all_load():
     assert names
     for p in names:
         load_config(p)
+
+
+def _leaf_fields(cls, prefix=""):
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        sub = f.default_factory if f.default_factory is not dataclasses.MISSING else None
+        if sub is not None and dataclasses.is_dataclass(sub):
+            yield from _leaf_fields(sub, prefix + f.name + ".")
+        else:
+            yield prefix + f.name, f
+
+
+def test_every_config_key_has_a_one_line_doc():
+    from evennicer.config.schema import Config
+
+    keys = dict(_leaf_fields(Config))
+    assert len(keys) > 100  # the walk reached every section
+    undocumented = [k for k, f in keys.items() if not f.metadata.get("doc", "").strip()]
+    assert not undocumented, f"config keys without a doc in schema.py: {undocumented}"
+    multi_line = [k for k, f in keys.items() if "\n" in f.metadata["doc"]]
+    assert not multi_line, f"docs on more than one line: {multi_line}"
+
+
+def test_deleted_keys_are_rejected():
+    """Keys nothing read were deleted; a file that still sets one stops with a one-line error."""
+    for key in ("output.plots=true", "decoders.pos_embedding=fourier"):
+        with pytest.raises(ConfigError, match="unknown key"):
+            load_config(None, [key])
+

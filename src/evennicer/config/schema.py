@@ -33,12 +33,12 @@ def _deepcopy(x: Any) -> Any:
 class CameraConfig:
     """Pinhole camera of the dataset, before ``crop_edge`` / ``resize`` are applied."""
 
-    height: int = opt(680, lo=1)
-    width: int = opt(1200, lo=1)
-    fx: float = opt(600.0, lo=0.0)
-    fy: float = opt(600.0, lo=0.0)
-    cx: float = opt(599.5)
-    cy: float = opt(339.5)
+    height: int = opt(680, lo=1, doc="image height, px")
+    width: int = opt(1200, lo=1, doc="image width, px")
+    fx: float = opt(600.0, lo=0.0, doc="focal length in x, px")
+    fy: float = opt(600.0, lo=0.0, doc="focal length in y, px")
+    cx: float = opt(599.5, doc="principal point x, px")
+    cy: float = opt(339.5, doc="principal point y, px")
     distortion: list[float] = opt([], doc="OpenCV k1 k2 p1 p2 [k3 ...]; empty = none")
     png_depth_scale: float = opt(6553.5, lo=0.0, doc="depth PNG value per metre")
     crop_edge: int = opt(0, lo=0, doc="pixels cut from every border after undistortion")
@@ -49,12 +49,13 @@ class CameraConfig:
 
 @dataclass
 class DataConfig:
-    dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"))
+    dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"),
+                       doc="reader: Replica layout, our synthetic layout, or TUM RGB-D")
     path: str = opt("", doc="dataset folder; may be relative to the working directory")
     events_path: str | None = opt(None, doc="folder/file of event images or raw events")
-    start: int = opt(0, lo=0)
+    start: int = opt(0, lo=0, doc="first frame index used")
     num_frames: int | None = opt(None, lo=1, doc="None = all frames")
-    stride: int = opt(1, lo=1)
+    stride: int = opt(1, lo=1, doc="use every stride-th frame")
     tum_max_dt: float = opt(0.02, lo=0.0, doc="TUM association: max |t_rgb - t_other| in s")
 
 
@@ -65,22 +66,23 @@ class GridConfig:
                                           "to cover every mapped frame's depth")
     bound_margin: float = opt(0.3, lo=0.0, doc="margin added around the depth points when the "
                                                "bound is estimated or grown, m")
-    bound_divisible: float = opt(0.32, lo=0.0)
-    middle: float = opt(0.32, lo=0.0)
-    fine: float = opt(0.16, lo=0.0)
-    color: float = opt(0.16, lo=0.0)
-    coarse: float = opt(2.0, lo=0.0)
-    use_coarse: bool = opt(False)
-    c_dim: int = opt(32, lo=1)
-    lookup: str = opt("auto", choices=("auto", "numba", "grid_sample"))
+    bound_divisible: float = opt(0.32, lo=0.0,
+                                 doc="the bound's extent is rounded up to a multiple of this, m (NICE-SLAM)")
+    middle: float = opt(0.32, lo=0.0, doc="middle grid voxel, m")
+    fine: float = opt(0.16, lo=0.0, doc="fine grid voxel, m")
+    color: float = opt(0.16, lo=0.0, doc="colour grid voxel, m")
+    coarse: float = opt(2.0, lo=0.0, doc="coarse grid voxel, m (only with use_coarse)")
+    use_coarse: bool = opt(False, doc="build the coarse grid and decoder (NICE-SLAM's coarse level)")
+    c_dim: int = opt(32, lo=1, doc="feature channels per grid node")
+    lookup: str = opt("auto", choices=("auto", "numba", "grid_sample"),
+                      doc="trilinear lookup: auto = numba on CPU, grid_sample elsewhere")
 
 
 @dataclass
 class DecodersConfig:
-    hidden: int = opt(32, lo=1)
-    n_blocks: int = opt(5, lo=1)
-    pos_embedding: str = opt("fourier", choices=("fourier", "same"))
-    fourier_dim: int = opt(93, lo=1)
+    hidden: int = opt(32, lo=1, doc="hidden width of the decoder MLPs")
+    n_blocks: int = opt(5, lo=1, doc="layers of the decoder MLPs")
+    fourier_dim: int = opt(93, lo=1, doc="output size of the Gaussian Fourier embedding")
     fourier_scale: float = opt(25.0, lo=0.0, doc="scale of the Gaussian Fourier matrix B")
     geometry: str = opt("online", choices=("online", "pretrained", "nice"),
                         doc="online = learn middle/fine online; pretrained = bundled weights; "
@@ -92,10 +94,11 @@ class DecodersConfig:
 
 @dataclass
 class RenderingConfig:
-    n_samples: int = opt(32, lo=1)
-    n_surface: int = opt(16, lo=0)
-    near_factor: float = opt(0.01, lo=0.0)
-    far_factor: float = opt(1.2, lo=1.0)
+    n_samples: int = opt(32, lo=1, doc="uniform samples per ray")
+    n_surface: int = opt(16, lo=0, doc="extra samples per ray around the depth")
+    near_factor: float = opt(0.01, lo=0.0, doc="uniform samples start at near_factor * depth")
+    far_factor: float = opt(1.2, lo=1.0,
+                            doc="uniform samples end at far_factor * the batch's max depth (or the box exit)")
     surface_halfwidth: float = opt(0.05, lo=0.0, doc="surface samples in [(1-h)d, (1+h)d]")
     perturb: bool = opt(False, doc="stratified jitter of the uniform samples")
     ray_batch: int = opt(20000, lo=1, doc="rays per chunk for full-image renders")
@@ -112,16 +115,17 @@ class RenderingConfig:
 
 @dataclass
 class TrackingConfig:
-    iters: int = opt(10, lo=0)
-    pixels: int = opt(200, lo=1)
-    lr: float = opt(0.001, lo=0.0)
+    iters: int = opt(10, lo=0, doc="optimisation iterations per frame")
+    pixels: int = opt(200, lo=1, doc="rays sampled per iteration")
+    lr: float = opt(0.001, lo=0.0, doc="pose learning rate (Adam)")
     rot_lr_factor: float = opt(1.0, lo=0.0, doc="rotation lr = lr * factor (NICE seperate_LR: 0.2)")
-    ignore_edge_w: int = opt(20, lo=0)
-    ignore_edge_h: int = opt(20, lo=0)
-    w_color: float = opt(0.5, lo=0.0)
-    handle_dynamic: bool = opt(True)
-    const_speed: bool = opt(True)
-    parametrization: str = opt("quat", choices=("quat", "se3"))
+    ignore_edge_w: int = opt(20, lo=0, doc="pixels left out at the left/right border")
+    ignore_edge_h: int = opt(20, lo=0, doc="pixels left out at the top/bottom border")
+    w_color: float = opt(0.5, lo=0.0, doc="weight of the colour term")
+    handle_dynamic: bool = opt(True, doc="drop rays whose depth residual exceeds 10x the median")
+    const_speed: bool = opt(True, doc="start from the constant-speed guess (else from the previous pose)")
+    parametrization: str = opt("quat", choices=("quat", "se3"),
+                               doc="pose increment: quaternion + translation, or se(3)")
     best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
                          doc="post_step = the original's off-by-one")
     best_pose_metric: str = opt("loss", choices=("loss", "residual"),
@@ -135,24 +139,26 @@ class TrackingConfig:
 
 @dataclass
 class MappingConfig:
-    every_frame: int = opt(5, lo=1)
-    iters: int = opt(60, lo=0)
-    iters_first: int = opt(1500, lo=0)
-    pixels: int = opt(1000, lo=1)
-    window: int = opt(5, lo=2)
-    keyframe_every: int = opt(50, lo=1)
-    keyframe_selection: str = opt("overlap", choices=("overlap", "overlap_topk", "global"))
-    ba: bool = opt(True)
-    ba_cam_lr: float = opt(0.001, lo=0.0)
-    w_color: float = opt(0.2, lo=0.0)
-    frustum_selection: bool = opt(True)
-    lr_first_factor: float = opt(5.0, lo=0.0)
-    lr_factor: float = opt(1.0, lo=0.0)
-    middle_iter_ratio: float = opt(0.4, lo=0.0, hi=1.0)
-    fine_iter_ratio: float = opt(0.6, lo=0.0, hi=1.0)
-    color_refine: bool = opt(True)
-    refine_iters: int = opt(300, lo=0)
-    refine_outer: int = opt(5, lo=1)
+    every_frame: int = opt(5, lo=1, doc="map every N-th frame (RGB-D frames only)")
+    iters: int = opt(60, lo=0, doc="iterations per mapping call")
+    iters_first: int = opt(1500, lo=0, doc="iterations on the first frame")
+    pixels: int = opt(1000, lo=1, doc="rays sampled per iteration")
+    window: int = opt(5, lo=2, doc="frames per mapping window (keyframes + current)")
+    keyframe_every: int = opt(50, lo=1, doc="a mapped frame of every N-frame block becomes a keyframe")
+    keyframe_selection: str = opt("overlap", choices=("overlap", "overlap_topk", "global"),
+                                  doc="window keyframes: overlapping ones at random, the top-k, or any")
+    ba: bool = opt(True, doc="also optimise the window's keyframe poses (bundle adjustment)")
+    ba_cam_lr: float = opt(0.001, lo=0.0, doc="pose learning rate in bundle adjustment")
+    w_color: float = opt(0.2, lo=0.0, doc="weight of the colour term")
+    frustum_selection: bool = opt(True, doc="update only grid nodes in the current frustum")
+    lr_first_factor: float = opt(5.0, lo=0.0, doc="learning-rate factor on the first frame")
+    lr_factor: float = opt(1.0, lo=0.0, doc="learning-rate factor after it")
+    middle_iter_ratio: float = opt(0.4, lo=0.0, hi=1.0, doc="share of iterations in the middle stage")
+    fine_iter_ratio: float = opt(0.6, lo=0.0, hi=1.0,
+                                 doc="iterations up to this share run the fine stage, then the colour stage")
+    color_refine: bool = opt(True, doc="final colour refinement after the last frame")
+    refine_iters: int = opt(300, lo=0, doc="iterations of the final refinement")
+    refine_outer: int = opt(5, lo=1, doc="calls the refinement is split into")
     lr_middle: float = opt(0.1, lo=0.0, doc="middle grid lr in the middle stage")
     lr_fine_stage: float = opt(0.005, lo=0.0, doc="middle+fine grid lr in fine/color stages")
     lr_color: float = opt(0.005, lo=0.0, doc="color grid and color decoder lr")
@@ -165,10 +171,10 @@ class MappingConfig:
 class SimulatorConfig:
     """ESIM-style event simulator (``evennicer events``)."""
 
-    c_pos: float = opt(0.1, lo=1e-6)
-    c_neg: float = opt(0.1, lo=1e-6)
+    c_pos: float = opt(0.1, lo=1e-6, doc="positive contrast threshold (log intensity)")
+    c_neg: float = opt(0.1, lo=1e-6, doc="negative contrast threshold (log intensity)")
     refractory: float = opt(1e-4, lo=0.0, doc="s")
-    log_eps: float = opt(1e-3, lo=0.0)
+    log_eps: float = opt(1e-3, lo=0.0, doc="log intensity = log(I + log_eps)")
     sigma_c: float = opt(0.0, lo=0.0, doc="per-pixel threshold mismatch (std of C)")
     shot_noise_rate: float = opt(0.0, lo=0.0, doc="noise events per pixel per s")
     leak_rate: float = opt(0.0, lo=0.0, doc="leak events per pixel per s")
@@ -178,7 +184,7 @@ class SimulatorConfig:
                                    doc="adaptive: quantile of |dL| held below max_log_step*C "
                                        "(1 = every pixel; occlusion edges never settle)")
     max_samples: int = opt(32, lo=1, doc="adaptive: most samples per frame interval")
-    seed: int = opt(0)
+    seed: int = opt(0, doc="seed of the noise generators")
 
 
 @dataclass
@@ -192,7 +198,8 @@ class EventsConfig:
     mode: str = opt("default", choices=("default", "paper", "faithful"),
                     doc="presets of the keys below that are null; an explicit value always wins "
                         "(slam.event_loss.MODE_PRESETS)")
-    generator: str = opt("analytic", choices=("analytic", "unet"))
+    generator: str = opt("analytic", choices=("analytic", "unet"),
+                         doc="event prediction: analytic model or the Event-Net U-Net")
     weights: str | None = opt(None, doc="U-Net weights; None = bundled")
     unet_base: int = opt(16, lo=1, doc="U-Net base width (paper 64)")
     unet_heads: int = opt(2, choices=(1, 2), doc="2 = counts + 'event exists' head (UNet_2heads)")
@@ -244,7 +251,7 @@ class EventsConfig:
 class EvalConfig:
     """``evennicer eval``. Depth-L1 views are CPU-sized by default (the paper: 1000 views, 500 px)."""
 
-    mesh_samples: int = opt(200000, lo=100)
+    mesh_samples: int = opt(200000, lo=100, doc="points sampled per mesh for the 3-D metrics")
     completion_threshold: float = opt(0.05, lo=0.0, doc="m")
     depth_views: int = opt(100, lo=0, doc="virtual views for depth L1 (the paper: 1000)")
     depth_view_size: int = opt(200, lo=8, doc="view side in px, f = 300*size/500 (the paper: 500)")
@@ -261,17 +268,16 @@ class EvalConfig:
     icp: bool = opt(False, doc="ICP-align the mesh before 3D metrics (the original does)")
     icp_threshold: float = opt(0.1, lo=0.0, doc="m")
     psnr_frames: int = opt(10, lo=0, doc="frames rendered for PSNR/SSIM")
-    seed: int = opt(0)
+    seed: int = opt(0, doc="seed of the samples and views")
 
 
 @dataclass
 class OutputConfig:
     dir: str = opt("runs/run", doc="run directory")
     ckpt_every: int = opt(100, lo=1, doc="frames between checkpoints")
-    mesh: bool = opt(True)
+    mesh: bool = opt(True, doc="write mesh.ply at the end")
     mesh_resolution: float = opt(0.04, lo=0.001, doc="marching-cubes voxel, m")
-    plots: bool = opt(True)
-    progress: bool = opt(True)
+    progress: bool = opt(True, doc="print a progress line per frame")
 
 
 @dataclass
@@ -279,7 +285,7 @@ class Config:
     """The whole resolved config. Components get only their own section."""
 
     device: str = opt("auto", doc="auto | cpu | cuda | cuda:N")
-    seed: int = opt(0)
+    seed: int = opt(0, doc="seed of every random generator of a run (rays, samples, initialisation)")
     camera: CameraConfig = field(default_factory=CameraConfig)
     data: DataConfig = field(default_factory=DataConfig)
     grid: GridConfig = field(default_factory=GridConfig)

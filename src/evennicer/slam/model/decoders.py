@@ -58,15 +58,6 @@ class FourierEmbedding(nn.Module):
         return torch.sin(p @ self._B)
 
 
-class IdentityEmbedding(nn.Module):
-    """'same': the raw coordinates (3 dims)."""
-
-    out_dim = 3
-
-    def forward(self, p: torch.Tensor) -> torch.Tensor:
-        return p
-
-
 class MLP(nn.Module):
     """NICE-SLAM ``MLP``: h = gamma(p); for i: h = relu(L_i(h)) + fc_c[i](c); skip concat at 2.
 
@@ -77,10 +68,7 @@ class MLP(nn.Module):
                  generator: torch.Generator | None = None):
         super().__init__()
         hidden, n_blocks = cfg.hidden, cfg.n_blocks
-        if cfg.pos_embedding == "fourier":
-            self.embedder: nn.Module = FourierEmbedding(cfg.fourier_dim, cfg.fourier_scale, generator)
-        else:
-            self.embedder = IdentityEmbedding()
+        self.embedder = FourierEmbedding(cfg.fourier_dim, cfg.fourier_scale, generator)
         emb = self.embedder.out_dim
         self.c_dim = c_dim
         self.n_blocks = n_blocks
