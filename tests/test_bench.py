@@ -229,3 +229,19 @@ def test_smoke_suite_end_to_end_real_run(tmp_path):
     before = sorted(p.stat().st_mtime for p in out.glob("runs/*/*/metrics.json"))
     assert cli_main(["bench", "smoke", "--out", str(out), "--quiet"]) == 0
     assert sorted(p.stat().st_mtime for p in out.glob("runs/*/*/metrics.json")) == before  # all skipped
+
+
+def test_one_markdown_table_formatter_for_bench_demo_and_report():
+    from evennicer.bench.tables import markdown
+    from evennicer.cli.demo import format_table
+    from evennicer.markdown import fmt, markdown_table
+
+    assert markdown_table([["a", "b"], [1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |"
+    assert markdown([["a", "b"], ["1", "x"]]) == markdown_table([["a", "b"], ["1", "x"]]) + "\n"
+    assert (fmt(None), fmt(1.234), fmt(55.63, 1), fmt(36.4, 0)) == ("-", "1.23", "55.6", "36")
+    rows = [{"method": "NICE-SLAM", "tau": 5, "ate_rmse_cm": None, "status": "lost", "failed_at": 12,
+             "completion_ratio_pct": 51.26, "seconds": 26.2}]
+    assert format_table(rows).splitlines() == [
+        "| method | tau | ATE RMSE [cm] | F(n) | Comp. ratio [%] | seconds |",
+        "|---|---|---|---|---|---|",
+        "| NICE-SLAM | 5 | - | F(12) | 51.3 | 26 |"]

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..markdown import markdown_table
 from ..runs import atomic_path, atomic_write_text
 
 COLUMNS = ("scene", "method", "tau", "seed", "status", "failed_at", "frames_processed", "frames_total",
@@ -146,10 +147,8 @@ def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[i
 
 
 def markdown(table: list[list[str]]) -> str:
-    head, *body = table
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
-    return "\n".join(lines) + "\n"
+    """A table file's text: :func:`evennicer.markdown.markdown_table` and a final newline."""
+    return markdown_table(table) + "\n"
 
 
 def to_csv(table: list[list]) -> str:

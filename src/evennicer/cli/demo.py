@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from ..errors import EvennicerError, RunError
+from ..markdown import fmt, markdown_table
 from .common import add_output_args, emit
 
 # (scene, runs) per size. Frames / resolution / iterations are chosen so that the whole demo takes
@@ -188,20 +189,14 @@ def main(args) -> int:
     return 0
 
 
-def _fmt(x, nd=2) -> str:
-    return "-" if x is None else f"{x:.{nd}f}"
-
-
 def format_table(rows: list[dict]) -> str:
     """One Markdown table: method, τ, ATE RMSE [cm] or F(n), completion ratio, seconds."""
-    lines = ["| method | tau | ATE RMSE [cm] | F(n) | Comp. ratio [%] | seconds |",
-             "|---|---|---|---|---|---|"]
+    table = [["method", "tau", "ATE RMSE [cm]", "F(n)", "Comp. ratio [%]", "seconds"]]
     for r in rows:
-        lost = r["status"] == "lost"
-        fn = f"F({r['failed_at']})" if lost else "-"
-        lines.append(f"| {r['method']} | {r['tau']} | {_fmt(r['ate_rmse_cm'])} | {fn} | "
-                     f"{_fmt(r['completion_ratio_pct'], 1)} | {_fmt(r['seconds'], 0)} |")
-    return "\n".join(lines)
+        fn = f"F({r['failed_at']})" if r["status"] == "lost" else "-"
+        table.append([r["method"], r["tau"], fmt(r["ate_rmse_cm"]), fn,
+                      fmt(r["completion_ratio_pct"], 1), fmt(r["seconds"], 0)])
+    return markdown_table(table)
 
 
 def plot_trajectories(path: Path, rows: list[dict]) -> Path | None:

@@ -18,6 +18,8 @@ import numpy as np
 from ..config import Config, EvalConfig, load_config
 from ..errors import DataError, EvennicerError, RunError
 from ..geometry import PinholeCamera
+from ..markdown import fmt as _fmt
+from ..markdown import markdown_table
 from ..runs import atomic_write_json, atomic_write_text
 from .ate import ate, ate_summary, rpe
 
@@ -354,10 +356,6 @@ def _write_plots(run: RunData, gt_poses: np.ndarray, a: dict, res: dict, strip: 
     return [str(p.relative_to(run.root)) for p in out]
 
 
-def _fmt(x, nd: int = 2) -> str:
-    return "-" if x is None else f"{x:.{nd}f}"
-
-
 def report_markdown(res: dict) -> str:
     """A short human-readable report of a metrics dict."""
     lines = [f"# Evaluation of `{res['run']}`", ""]
@@ -366,11 +364,11 @@ def report_markdown(res: dict) -> str:
     lines += [f"- status: **{st}**{fa}; method {res.get('method')}, τ = {res.get('tau')}, "
               f"frames {res.get('frames_processed')} / {res.get('frames_total')}", ""]
     al, un = res["ate"]["aligned"], res["ate"]["unaligned"]
+    stats = ("rmse", "mean", "median", "std", "min", "max")
+    ate_rows = [[name] + [_fmt(d[f"{k}_cm"]) for k in stats]
+                for name, d in (("SE(3)-aligned (evo Umeyama, no scale)", al), ("unaligned", un))]
     lines += ["## Trajectory (ATE, cm)", "",
-              "| | RMSE | mean | median | std | min | max |", "|---|---|---|---|---|---|---|"]
-    for name, d in (("SE(3)-aligned (evo Umeyama, no scale)", al), ("unaligned", un)):
-        lines.append(f"| {name} | " + " | ".join(_fmt(d[f"{k}_cm"]) for k in
-                                                 ("rmse", "mean", "median", "std", "min", "max")) + " |")
+              markdown_table([["alignment", "RMSE", "mean", "median", "std", "min", "max"]] + ate_rows)]
     lines += ["", f"{res['ate']['n']} frames associated."]
     if "rpe" in res:
         lines.append(f"Frame-to-frame relative pose error (RMSE, evo RPE): "
@@ -381,10 +379,10 @@ def report_markdown(res: dict) -> str:
     if "skipped" in m:
         lines.append(f"- mesh metrics skipped: {m['skipped']}")
     else:
-        lines += ["| Depth L1 (cm) | Acc. (cm) | Comp. (cm) | Comp. ratio (%) | ICP |",
-                  "|---|---|---|---|---|",
-                  f"| {_fmt(d.get('depth_l1_cm'))} | {_fmt(m['accuracy_cm'])} | {_fmt(m['completion_cm'])} | "
-                  f"{_fmt(m['completion_ratio_pct'])} | {'on' if m['icp'] else 'off'} |", "",
+        lines += [markdown_table([
+                      ["Depth L1 (cm)", "Acc. (cm)", "Comp. (cm)", "Comp. ratio (%)", "ICP"],
+                      [_fmt(d.get("depth_l1_cm")), _fmt(m["accuracy_cm"]), _fmt(m["completion_cm"]),
+                       _fmt(m["completion_ratio_pct"]), "on" if m["icp"] else "off"]]), "",
                   f"- {m['n_samples']} points per mesh, both culled to the GT frustums"
                   f"{' and by occlusion' if m.get('cull') == 'occlusion' else ''}; ratio at "
                   f"{_fmt(m['threshold_cm'], 1)} cm."]
