@@ -20,9 +20,9 @@ from torch import nn
 
 from ..config.schema import EventsConfig
 from ..errors import ConfigError, DataError
+from .images import GRAY_WEIGHTS
 from .unet import EventUNet, infer_architecture, load_authors_state_dict, rename_authors_keys
 
-GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # OpenCV's RGB -> gray, as esim_py reads its images
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 WEIGHTS_FORMAT = "evennicer-eventnet"
 

@@ -14,6 +14,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+# RGB -> gray weights (OpenCV's RGB2GRAY, as esim_py reads its images): the simulator's log
+# intensity, the analytic event model and the sparse event loss all use these.
+GRAY_WEIGHTS = (0.299, 0.587, 0.114)
+
 # --------------------------------------------------------------------------- integration
 
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..config import SimulatorConfig
 from ..errors import DataError
+from .images import GRAY_WEIGHTS
 
 TOLERANCE = 1e-6  # esim.cpp's kTolerance: |L1 - L0| below this emits nothing
 
@@ -132,8 +133,8 @@ def log_intensity(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     else:
         a = a.astype(np.float32, copy=False)
     if a.ndim >= 3 and a.shape[-1] == 3:
-        gray = (np.float32(0.299) * a[..., 0] + np.float32(0.587) * a[..., 1]
-                + np.float32(0.114) * a[..., 2])
+        wr, wg, wb = (np.float32(c) for c in GRAY_WEIGHTS)
+        gray = wr * a[..., 0] + wg * a[..., 1] + wb * a[..., 2]
     elif a.ndim == 2:
         gray = a
     else:

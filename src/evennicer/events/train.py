@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import DataError
+from ..geometry import scaled_size
 from .generators import AnalyticEventGenerator, read_weights, save_weights
 from .unet import MIN_SIZE, EventUNet, infer_architecture, load_authors_state_dict
 
@@ -133,11 +134,6 @@ def _point_sample(x: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
     """Bilinear samples at the low-resolution pixel centres ((i + 0.5) H/h - 0.5), i.e. what a
     renderer casting one ray per low-resolution pixel sees (aliased, unlike the area mean)."""
     return F.interpolate(x, size=hw, mode="bilinear", align_corners=False, antialias=False)
-
-
-def scaled_size(h: int, w: int, scale: float) -> tuple[int, int]:
-    """The tracker's event size: ``(int(s H), int(s W))`` (EvenNICER-SLAM's event scale s)."""
-    return (h, w) if scale >= 1.0 else (int(scale * h), int(scale * w))
 
 
 @dataclass

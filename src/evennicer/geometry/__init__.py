@@ -1,6 +1,6 @@
 """Layer 1: pure pose and camera math (torch and NumPy). OpenCV convention, camera-to-world."""
 
-from .camera import PinholeCamera, backproject, camera_rays, project, warp_depth
+from .camera import PinholeCamera, backproject, camera_rays, project, scaled_size, warp_depth
 from .poses import (
     c2w_to_tensor,
     const_speed_guess,
@@ -20,6 +20,6 @@ from .poses import (
 __all__ = [
     "PinholeCamera", "backproject", "c2w_to_tensor", "camera_rays", "const_speed_guess",
     "interpolate_poses", "inv_se3", "opencv_to_opengl", "pose_from_tum", "pose_to_tum", "project",
-    "quat_to_rotmat", "rotation_angle_deg", "rotmat_to_quat", "se3_exp", "so3_exp", "tensor_to_c2w",
-    "warp_depth",
+    "quat_to_rotmat", "rotation_angle_deg", "rotmat_to_quat", "scaled_size", "se3_exp", "so3_exp",
+    "tensor_to_c2w", "warp_depth",
 ]

@@ -8,6 +8,13 @@ import numpy as np
 import torch
 
 
+def scaled_size(height: int, width: int, scale: float) -> tuple[int, int]:
+    """(h, w) = (int(H s), int(W s)), at least 1 x 1: the size of an image rendered or
+    down-sampled at ``scale`` (the original's ``render_img_rescale``). The one definition shared
+    by low-resolution renders, the event loss and Event-Net training."""
+    return max(1, int(height * scale)), max(1, int(width * scale))
+
+
 @dataclass(frozen=True)
 class PinholeCamera:
     """Intrinsics of an image of ``height`` x ``width`` pixels. Pixel (u, v) = (column, row);

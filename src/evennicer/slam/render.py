@@ -14,7 +14,7 @@ import torch
 from torch.utils.checkpoint import checkpoint
 
 from ..config.schema import RenderingConfig
-from ..geometry import PinholeCamera, camera_rays
+from ..geometry import PinholeCamera, camera_rays, scaled_size
 
 NEAR_NO_DEPTH = 0.01  # m, near plane of rays without a depth
 EXIT_PAD = 0.01  # m added to the box exit distance (NICE-SLAM)
@@ -180,9 +180,8 @@ def prune_mask(raw: torch.Tensor, eps: float) -> torch.Tensor:
 
 def image_pixels(camera: PinholeCamera, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Pixel centres of an image rendered at ``scale``: u, v (h*w,) float64 and (h, w),
-    with h = int(H s), w = int(W s) and ``PinholeCamera.pixel_grid`` (integer pixels at s = 1)."""
-    h = max(1, int(camera.height * scale))
-    w = max(1, int(camera.width * scale))
+    with (h, w) = ``geometry.scaled_size`` and ``PinholeCamera.pixel_grid`` (integer pixels at s = 1)."""
+    h, w = scaled_size(camera.height, camera.width, scale)
     u, v = camera.pixel_grid(h, w)
     return u.reshape(-1), v.reshape(-1), h, w
 
