@@ -173,3 +173,18 @@ def test_depth_beyond_the_sensor_range_is_invalid(tum_slice):
     keep = full <= 1.0
     np.testing.assert_array_equal(cut[keep], full[keep])
     assert (cut[~keep] == 0).all()
+
+
+def test_tum_associate_hand_computed():
+    from evennicer.data.tum import associate
+
+    # each a matched to its nearest b within max_dt; 0.2 has no partner (0.5 is too far)
+    assert associate(np.array([0.0, 0.1, 0.2]), np.array([0.005, 0.095, 0.5]), 0.02) == {0: 0, 1: 1}
+    # one-to-one, smallest difference first: 0.01 (|d| = 0.002) wins b = 0.008 over 0.0 (0.008)
+    assert associate(np.array([0.0, 0.01]), np.array([0.008]), 0.02) == {1: 0}
+    # then the loser takes the next free partner
+    assert associate(np.array([0.0, 0.01]), np.array([0.008, -0.005]), 0.02) == {1: 0, 0: 1}
+    # strictly below max_dt; empty inputs
+    assert associate(np.array([0.0]), np.array([0.5]), 0.5) == {}
+    assert associate(np.array([]), np.array([1.0]), 0.1) == {}
+    assert associate(np.array([1.0]), np.array([]), 0.1) == {}

@@ -34,6 +34,7 @@ def test_event_window_matches_sum_and_reference_over_frames():
     w = el.EventWindow(tau)
     w.add(0, None)
     w.end_frame(0, rgb[0])
+    peak = 0
     for t in range(1, 13):
         w.add(t, ev[t])
         r = el.reference_index(t, tau)
@@ -42,9 +43,10 @@ def test_event_window_matches_sum_and_reference_over_frames():
         want = sum(ev[k] for k in el.accumulation_window(t, tau))
         assert w.acc.dtype == np.int32
         np.testing.assert_array_equal(w.acc, want)
+        peak = max(peak, int(w.acc.max()))
         w.end_frame(t, rgb[t] if t % tau == 0 else None)
-    # int32: 5 frames of up to 199 events exceed uint8 without wrapping
-    assert w.acc.max() > 255 or ev[11].max() + ev[12].max() > 0
+    # the windows went past uint8's 255 (the original's type), and int32 held them exactly
+    assert peak > 255
 
 
 # ----------------------------------------------------------------------------- modes
@@ -73,9 +75,11 @@ def test_mode_presets_and_explicit_keys_win():
 
 
 def test_default_sigma_is_torchvision_formula():
-    assert el.default_sigma(9) == pytest.approx(1.7)
-    assert el.default_sigma(15) == pytest.approx(2.6)
-    assert el.default_sigma(5) == pytest.approx(1.1)
+    from evennicer.events.images import default_sigma
+
+    assert default_sigma(9) == pytest.approx(1.7)
+    assert default_sigma(15) == pytest.approx(2.6)
+    assert default_sigma(5) == pytest.approx(1.1)
 
 
 def test_kernel_schedule_coarse_to_fine_and_sum():

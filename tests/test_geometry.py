@@ -125,3 +125,56 @@ def test_warp_depth_plane_translation_and_occlusion():
     d2 = warp_depth(cam, box, np.eye(4), side)
     assert np.isclose(d2[24, 28], 1.0) and np.isclose(d2[24, 2], 2.0)
     assert d2.min() == 0.0 and d2.max() == 2.0
+
+
+# ------------------------------------------------------------ direct tests of pure functions
+
+
+def test_so3_exp_matches_scipy_rotvec_including_tiny_and_large_angles():
+    from evennicer.geometry import so3_exp
+
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(6, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.array([0.0, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-3])
+    w = axes * angles[:, None]
+    got = so3_exp(torch.from_numpy(w)).numpy()
+    want = Rotation.from_rotvec(w).as_matrix()
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    # rotation matrices, and batched over leading dimensions
+    eye = np.broadcast_to(np.eye(3), got.shape)
+    np.testing.assert_allclose(got @ np.swapaxes(got, -1, -2), eye, atol=1e-12)
+    assert so3_exp(torch.zeros(2, 4, 3, dtype=torch.float64)).shape == (2, 4, 3, 3)
+
+
+def _pose(yaw_deg: float, t) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = t
+    return T
+
+
+def test_interpolate_poses_hand_computed_slerp_lerp_and_clamping():
+    from evennicer.geometry import interpolate_poses
+
+    times = np.array([0.0, 2.0, 3.0])
+    poses = np.stack([_pose(0, [0, 0, 0]), _pose(90, [2, 0, 0]), _pose(90, [2, 1, 0])])
+    out = interpolate_poses(times, poses, np.array([-1.0, 0.0, 0.5, 1.0, 2.0, 2.5, 9.0]))
+    want = [_pose(0, [0, 0, 0]),        # before the first time: clamped
+            _pose(0, [0, 0, 0]),
+            _pose(22.5, [0.5, 0, 0]),   # a quarter of the way: a quarter of the 90-degree turn
+            _pose(45, [1, 0, 0]),
+            _pose(90, [2, 0, 0]),       # at a knot: the knot
+            _pose(90, [2, 0.5, 0]),     # no rotation between the last two: translation only
+            _pose(90, [2, 1, 0])]       # after the last time: clamped
+    np.testing.assert_allclose(out, np.stack(want), atol=1e-12)
+
+
+def test_scaled_size_is_int_of_the_product_and_at_least_one():
+    from evennicer.geometry import scaled_size
+
+    assert scaled_size(680, 1200, 0.15) == (102, 180)
+    assert scaled_size(90, 160, 0.3) == (27, 48)
+    assert scaled_size(90, 160, 1.0) == (90, 160)
+    assert scaled_size(4, 4, 0.1) == (1, 1)

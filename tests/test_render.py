@@ -303,3 +303,30 @@ def test_screened_pruning_pass_skips_the_fine_decoder_in_free_space():
     assert s_scr[1:] == s_full[1:]  # the differentiable pass is not screened
     torch.testing.assert_close(scr.depth, full.depth, rtol=0, atol=0)
     torch.testing.assert_close(g_scr, g_full, rtol=0, atol=0)
+
+
+def test_prune_mask_hand_computed():
+    from evennicer.slam.render import prune_mask
+
+    # alpha = sigmoid(10 raw): ~4e-44 (free space), 0.5 (on the surface), ~1 (opaque), then
+    # behind the opaque sample the transmittance is ~5e-11
+    raw = torch.tensor([[-10.0, 0.0, 5.0, 0.0]], dtype=torch.float64)
+    assert prune_mask(raw, 1e-4).tolist() == [[False, True, True, False]]
+    # free space in front of the surface is kept once eps is below its alpha (1 - alpha)
+    assert prune_mask(raw, 1e-50).tolist() == [[True, True, True, True]]
+    # a ray of free space only: nothing carries a gradient
+    assert not prune_mask(torch.full((2, 5), -3.0), 1e-4).any()
+
+
+def test_mapping_loss_hand_computed():
+    from evennicer.slam.losses import mapping_loss
+
+    gt_depth = torch.tensor([1.0, 0.0, 2.0])
+    depth = torch.tensor([1.5, 3.0, 1.0])
+    gt_rgb = torch.zeros(3, 3)
+    rgb = torch.full((3, 3), 0.1)
+    # depth: |1 - 1.5| + |2 - 1| over the rays with D > 0 (the middle one is left out) = 1.5
+    assert mapping_loss(gt_depth, gt_rgb, depth, rgb, 0.2, use_color=False).item() == pytest.approx(1.5)
+    # colour stage: + 0.2 * sum over every ray and channel of |c - c_hat| = 0.2 * 9 * 0.1
+    assert mapping_loss(gt_depth, gt_rgb, depth, rgb, 0.2, use_color=True).item() == pytest.approx(1.68)
+    assert mapping_loss(gt_depth, gt_rgb, depth, rgb, 0.0, use_color=True).item() == pytest.approx(1.5)
