@@ -89,7 +89,7 @@ class MLP(nn.Module):
         into the relu output by one ``addmm`` per part, and its bias ``fc_c[i].bias`` is carried
         into the next layer's bias (W (h + b_c) + b = W h + (W b_c + b)); the skip layer's
         ``[gamma(p), h]`` is never concatenated. No separate (N, hidden) additions, no strided
-        views of one wide matmul (``benchmarks/mlp_fusion_ab.py``). The relu runs in place on
+        views of one wide matmul (docs/design.md). The relu runs in place on
         the matmul's output (whose backward does not need it); without autograd (the tracker's
         pruning pass) the accumulations run in place too, which skips a copy of (N, hidden) per
         term and gives the same bits. The weights come from :meth:`plan`."""
