@@ -1,4 +1,4 @@
-"""The EvenNICER event loss in the tracker (paper Eq. 2-3, reference §7), three modes, and a
+"""The EvenNICER event loss in the tracker (paper Eq. 2-3), three modes, and a
 sparse (ray-sampled) variant.
 
 For a frame t > 0 with the RGB-D gap τ (``events.rgbd_every``):
@@ -18,7 +18,7 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
 ``--set``) always wins over the mode. :data:`MODE_PRESETS` holds the presets and
 :func:`resolve_settings` applies them, giving one frozen :class:`EventSettings`.
 
-* ``faithful``: the authors' code (§14 items marked F): the current frame's GT depth places the
+* ``faithful``: the authors' published code, bugs included: the current frame's GT depth places the
   event-render samples even on event-only frames (``render_depth: gt``, the leak), the unblurred
   term at weight 1 (``unblurred_weight`` is ignored by the original), the blurred target rounded to
   uint8, NEAREST down-sampling of events and reference image, the best pose chosen by the event
@@ -34,10 +34,12 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
   around the last RGB-D frame's depth warped to the guess (``render_depth: warp``,
   ``geometry.warp_depth``) and the renderer's pruning pass runs on every 4th iteration only
   (``prune_refresh: 4``). With ``loss: dense`` it is
-  ``paper`` plus coarse-to-fine kernels (the paper's future work). Both measured by
-  ``benchmarks/evennicer_vs_nice.py`` (docs/benchmarks.md).
+  ``paper`` plus coarse-to-fine kernels (the paper's future work). Each frame's tracking starts
+  from event odometry (``odometry: rotation``, :mod:`.event_odometry`): the rotation that best
+  explains the events since the last RGB-D frame given that frame's image and depth, with the
+  translation extrapolated from the last two RGB-D frames' estimates.
 
-Deliberate differences from the original in every mode (§14 "X" items): int32 accumulation (no
+Deliberate differences from the original in every mode: int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
 down-sampling, a depth of the low-res grid taken at the nearest full-res pixel (the original
 resizes it bilinearly), no dead mask cross-entropy, frozen networks.
@@ -51,7 +53,7 @@ pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).
 
 Sparse variant (``events.loss: sparse``)
 ----------------------------------------
-A log-intensity consistency loss (reference §15 item 4) at ``sparse_pixels`` rays (a share
+A log-intensity consistency loss at ``sparse_pixels`` rays (a share
 ``sparse_event_fraction`` drawn without replacement from pixels with events, the rest uniform),
 rendered with ``render_rays`` at full resolution: the analytic event model inverted,
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
@@ -82,32 +84,21 @@ MODE_PRESETS: dict[str, dict] = {
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
                      event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                     motion_prior=0.0, prune_refresh=1),
+                     motion_prior=0.0, prune_refresh=1, odometry="none"),
     "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                  motion_prior=0.0, prune_refresh=1),
-    # default = the sparse log-intensity loss against the map's own image at the reference pose:
-    # on 4 synthetic scenes at tau 5 (benchmarks/evennicer_vs_nice.py, docs/benchmarks.md) it had
-    # a lower aligned ATE than the dense loss of the paper + coarse-to-fine kernels [15, 9, 5] (the
-    # previous default, still `loss: dense`) on every scene, at a third to a fifth of the cost. On
-    # event-only frames it optimises the rotation only (event_only_trans_lr_factor 0): the
-    # translation stays at the constant-speed guess, which the same benchmark measured better, on
-    # the 4 scenes it was chosen on, than letting the weakly constrained photometric loss move it
-    # (abl_tf1 / abl_tf03 rows). The event render's surface samples sit around the last RGB-D
-    # frame's depth warped to the guess (render_depth warp) instead of the depth of two renders
-    # at the guess, and the renderer's pruning pass runs on every 4th iteration of a frame only
-    # (prune_refresh 4; the rays are fixed per frame): with both, an event-only frame cost 1.9x /
-    # 2.2x a NICE-SLAM RGB-D frame on room0 / office0 (the previous default 3.2x / 2.7x in the
-    # same run), the mean ATE over eight presets x five seeds stayed level (6.35 against 6.45 cm)
-    # and was lower than NICE-SLAM's on all eight (abl_depth_initial / abl_warp / abl_warp_pr2 /
-    # abl_warp_pr4 rows).
+                  motion_prior=0.0, prune_refresh=1, odometry="none"),
+    # default: the sparse log-intensity loss against the map's own image at the reference pose,
+    # rotation only on event-only frames, each frame's guess from event odometry; why each value
+    # was chosen: docs/design.md, "The event loss's default".
     "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
                     render_depth="warp", event_only_iters=None, event_only_lr=None,
-                    event_only_trans_lr_factor=0.0, motion_prior=0.0, prune_refresh=4),
+                    event_only_trans_lr_factor=0.0, motion_prior=0.0, prune_refresh=4,
+                    odometry="rotation"),
 }
 
 
@@ -138,6 +129,7 @@ class EventSettings:
     sparse_pixels: int
     sparse_event_fraction: float
     prune_refresh: int
+    odometry: str
 
 
 def resolve_settings(cfg: EventsConfig) -> EventSettings:
@@ -204,7 +196,7 @@ def accumulation_window(t: int, tau: int) -> range:
 
 
 class EventWindow:
-    """Running Σ E_k for the current window, as the original keeps it (§7.2), in int32 (float32
+    """Running Σ E_k for the current window, as the original keeps it, in int32 (float32
     for resampled counts, see ``Dataset.prepare_events``).
 
     ``add(t, events)`` before tracking frame t; ``end_frame(t, rgb)`` after it: on t % τ == 0
@@ -379,6 +371,7 @@ class EventTerm:
         self._ref_scale: float | None = None
         self.init_t: torch.Tensor | None = None
         self._pruned: list | None = None  # the sparse rays' last pruning pass (prune_refresh)
+        self._anchors: list[tuple[int, np.ndarray]] = []  # the last two RGB-D frames' estimates
 
     # -- protocol ------------------------------------------------------------
     def iterations(self, rgbd: bool, default_iters: int) -> int:
@@ -410,15 +403,7 @@ class EventTerm:
             else int(n_iters)
         self._ref_scale = None
         self.active = False
-        if t == 0:
-            self.window.add(0, None)
-            return
-        t_gt = reference_index(t, self.tau)
-        if self.window.last == t - 1 and self.window.ref_index == t_gt:
-            self.window.add(t, frame.events)
-        else:  # first frame seen, or a resume: rebuild Σ E_k, k = t_GT+1..t, and I_ref
-            self._rebuild(t, t_gt, frame, ref)
-        if self.window.acc is None or self.window.ref_rgb is None:
+        if not self._sync_window(frame, ref):
             return
         self.active = True
         self.init_t = torch.as_tensor(np.asarray(init_c2w), dtype=torch.float32,
@@ -428,6 +413,42 @@ class EventTerm:
             self._begin_sparse(t, depth, ref)
         else:
             self._begin_dense(depth, ref)
+
+    def _sync_window(self, frame, ref) -> bool:
+        """Bring the window to frame t (E_t added once; rebuilt from the dataset on the first
+        frame seen or after a resume). True when it holds events and a reference image."""
+        t = int(frame.index)
+        if t == 0:
+            self.window.add(0, None)
+            return False
+        t_gt = reference_index(t, self.tau)
+        if self.window.last == t and self.window.ref_index == t_gt:
+            pass
+        elif self.window.last == t - 1 and self.window.ref_index == t_gt:
+            self.window.add(t, frame.events)
+        else:  # first frame seen, or a resume: rebuild Σ E_k, k = t_GT+1..t, and I_ref
+            self._rebuild(t, t_gt, frame, ref)
+        return self.window.acc is not None and self.window.ref_rgb is not None
+
+    def initial_guess(self, frame, init_c2w: np.ndarray, ref=None) -> np.ndarray:
+        """The pose (4, 4) tracking of frame t starts from: ``init_c2w`` moved by event odometry
+        (``events.odometry``, :mod:`.event_odometry`) against the last RGB-D frame, or
+        ``init_c2w`` itself (odometry off, frame 0, no reference depth or pose yet)."""
+        if self.s.odometry == "none" or not self._sync_window(frame, ref):
+            return np.asarray(init_c2w, dtype=np.float64)
+        w = self.window
+        if w.ref_depth is None or w.ref_c2w is None:
+            return np.asarray(init_c2w, dtype=np.float64)
+        from . import event_odometry as eo
+
+        init_c2w = np.array(init_c2w, dtype=np.float64)
+        pos = eo.anchored_translation(self._anchors, int(frame.index))
+        if pos is not None:
+            init_c2w[:3, 3] = pos
+        levels = eo.build_levels(self.camera, eo.log_gray(w.ref_rgb), w.ref_depth, w.acc,
+                                 self.s.contrast, len(eo.ITERS), self.device)
+        return eo.event_odometry(levels, w.ref_c2w, init_c2w, self.s.contrast, eo.ITERS,
+                                 eo.ROBUST, rotation_only=self.s.odometry == "rotation")
 
     def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
         if not self.active:
@@ -453,12 +474,18 @@ class EventTerm:
             self.window.end_frame(t, rgb)
             self.window.ref_depth = depth
             self.window.ref_c2w = None if c2w_est is None else np.array(c2w_est, np.float64)
+            if c2w_est is not None:
+                self._anchors = [*self._anchors[-1:], (t, np.array(c2w_est, np.float64))]
 
     def state_dict(self) -> dict:
-        return {}  # the window is rebuilt from the dataset on resume (see begin_frame)
+        """The odometry's anchors; the window is rebuilt from the dataset on resume (see
+        :meth:`_sync_window`)."""
+        return {"anchors": [(int(t), np.asarray(c).tolist()) for t, c in self._anchors]}
 
     def load_state_dict(self, state: dict) -> None:
         self.window = EventWindow(self.tau)
+        self._anchors = [(int(t), np.asarray(c, dtype=np.float64))
+                         for t, c in state.get("anchors", [])]
 
     # -- data ------------------------------------------------------------------
     def _events(self, k: int) -> np.ndarray | None:

@@ -1,4 +1,4 @@
-"""The SLAM system: a deterministic sequential scheduler with the τ schedule (reference §12.3, §7).
+"""The SLAM system: a deterministic sequential scheduler with the τ schedule.
 
 For every processed frame t (in order)::
 
@@ -16,8 +16,8 @@ This is exactly the original's ``strict`` synchronisation without processes.
 the RGB-D frames with t % mapping.every_frame == 0 (see :func:`is_mapping_frame` when
 every_frame is not a multiple of τ), and the mapper reads RGB-D only through
 ``SparseRGBD.rgbd`` (which raises with ``strict=True`` on a hidden frame). The final refinement
-uses the last *mapped* frame, not the sequence's last frame (fixes reference §14 item 20).
-Without the event loss, τ > 1 gives NICE-SLAM at frame gap τ (§7.5), ``events.baseline``:
+uses the last *mapped* frame, not the sequence's last frame (the original used the last frame).
+Without the event loss, τ > 1 gives NICE-SLAM at frame gap τ, ``events.baseline``:
 
 * ``subsample``: only frames 0, τ, 2τ, ... are processed (and mapped), the constant-speed guess
   spans τ frames; the trajectory holds those frames only;
@@ -104,7 +104,7 @@ def is_mapping_frame(t: int, cfg: Config, first: bool) -> bool:
     if first:
         return True
     if tau > 1 and not cfg.events.enabled and cfg.events.baseline == "subsample":
-        return True  # the sub-sampled stream maps every input frame (reference 7.5 a)
+        return True  # the sub-sampled stream maps every input frame
     k = max(1, cfg.mapping.every_frame // tau)
     return (t // tau) % k == 0
 
@@ -312,6 +312,8 @@ class SLAM:
         else:
             init = self._initial_guess()
             ref = self._reference()
+            for term in self.terms:
+                init = term.initial_guess(frame, init, ref)
             iters, lr, tf = self._frame_step(rgbd)
             for term in self.terms:
                 try:

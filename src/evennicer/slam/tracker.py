@@ -1,4 +1,4 @@
-"""The tracker (NICE-SLAM's, reference §6), with a pluggable extra loss for EvenNICER.
+"""The tracker (NICE-SLAM's), with a pluggable extra loss for EvenNICER.
 
 Pose parametrisation (``tracking.parametrization``):
 
@@ -23,7 +23,7 @@ RGB-D frames, which does not reward poses that push rays out of the outlier mask
 worse trajectory in one short synthetic trial, so it is not the default): ``pre_step`` evaluates each
 iteration's loss at the tensor *before* its step and keeps that tensor, plus one evaluation
 after the last step (no off-by-one); ``post_step`` reproduces the original: the loss is
-computed before the step but the tensor kept is the one after it (§6.4).
+computed before the step but the tensor kept is the one after it.
 
 Extra terms (the EvenNICER event loss plugs in here)
 -----------------------------------------------------
@@ -35,7 +35,7 @@ Any object with::
 and optionally ``end_frame(frame, c2w_est: np.ndarray) -> None``,
 ``state_dict() -> dict`` / ``load_state_dict(dict)`` (saved in checkpoints), and an attribute
 ``select_by_term = True`` to pick the best pose by that term's loss alone (the original
-EvenNICER chooses by event loss, §7.4). ``ReferenceFrame`` is the latest RGB-D frame t_GT < t
+EvenNICER chooses by event loss). ``ReferenceFrame`` is the latest RGB-D frame t_GT < t
 (index, rgb, depth, estimated c2w); events for k = t_GT+1..t are the term's business (it gets
 ``frame`` every frame, and the dataset from its factory).
 """
@@ -349,7 +349,7 @@ class _Eval:
 
 
 class LostDetector:
-    """Tracking-failure detection without ground truth (reference §14 item 25, §15 item 8):
+    """Tracking-failure detection without ground truth:
     a failed :class:`TrackResult` (a non-finite pose), a translation jump above ``max_jump``
     between consecutive estimates, or a median depth residual above ``depth_residual`` (or no
     usable ray at all) on ``patience`` consecutive RGB-D frames."""
