@@ -73,7 +73,8 @@ import numpy as np
 import torch
 
 from ..config import EventsConfig, RenderingConfig
-from ..geometry import PinholeCamera, camera_rays, warp_depth
+from ..events.images import GRAY_WEIGHTS, default_sigma
+from ..geometry import PinholeCamera, camera_rays, scaled_size, warp_depth
 
 # ------------------------------------------------------------------------ modes and settings
 
@@ -156,11 +157,6 @@ def resolve_settings(cfg: EventsConfig) -> EventSettings:
     return EventSettings(**vals)
 
 
-def default_sigma(k: int) -> float:
-    """torchvision's σ for kernel size k: 0.3 ((k − 1)/2 − 1) + 0.8 (1.7 for k = 9)."""
-    return 0.3 * ((k - 1) * 0.5 - 1) + 0.8
-
-
 def kernel_plan(s: EventSettings, iteration: int, n_iters: int) -> list[tuple[int, float]]:
     """The (kernel size, weight) pairs whose blurred term is optimised at ``iteration`` of
     ``n_iters``. ``sum``: all kernels every iteration. ``coarse_to_fine``: iterations split into
@@ -238,8 +234,8 @@ def _images():
 
 
 def low_res_size(camera: PinholeCamera, scale: float) -> tuple[int, int]:
-    """(h, w) = (int(H s), int(W s)), at least 1 x 1, as the original's ``render_img_rescale``."""
-    return max(1, int(camera.height * scale)), max(1, int(camera.width * scale))
+    """(h, w) of the event render: ``geometry.scaled_size`` of the camera's image."""
+    return scaled_size(camera.height, camera.width, scale)
 
 
 def downsample_events(events: torch.Tensor, h: int, w: int, method: str) -> torch.Tensor:
@@ -321,7 +317,7 @@ def log_gray_rgb(rgb: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
     """(N, 3) RGB -> (N,) ln(gray + eps), gray with OpenCV weights, input clamped to [0, 1]
     straight-through (renders can leave [0, 1])."""
     x = rgb + (rgb.clamp(0.0, 1.0) - rgb).detach()
-    g = 0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2]
+    g = GRAY_WEIGHTS[0] * x[:, 0] + GRAY_WEIGHTS[1] * x[:, 1] + GRAY_WEIGHTS[2] * x[:, 2]
     return torch.log(g + eps)
 
 
