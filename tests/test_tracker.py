@@ -5,7 +5,14 @@ import torch
 import slam_toy
 from evennicer.config import load_config
 from evennicer.slam.losses import tracking_loss
-from evennicer.slam.tracker import LostDetector, PoseParam, Tracker, TrackResult, sample_pixels
+from evennicer.slam.tracker import (
+    LostDetector,
+    PoseParam,
+    Tracker,
+    TrackerTerm,
+    TrackResult,
+    sample_pixels,
+)
 
 CPU = torch.device("cpu")
 
@@ -15,14 +22,14 @@ def cfg_for(*extra):
                               "tracking.ignore_edge_w=4", "tracking.ignore_edge_h=4", *extra])
 
 
-class QuadraticTerm:
+class QuadraticTerm(TrackerTerm):
     """A toy extra term: |t - target|^2 on the translation; records every pose it is given."""
 
     def __init__(self, target):
         self.target = torch.tensor(target, dtype=torch.float32)
         self.seen = []
 
-    def begin_frame(self, frame, init_c2w, ref, rgbd):
+    def begin_frame(self, frame, init_c2w, ref, rgbd, n_iters):
         pass
 
     def loss(self, c2w, iteration):

@@ -75,6 +75,7 @@ import torch
 from ..config import EventsConfig, RenderingConfig
 from ..events.images import GRAY_WEIGHTS, default_sigma
 from ..geometry import PinholeCamera, camera_rays, scaled_size, warp_depth
+from .tracker import TrackerTerm
 
 # ------------------------------------------------------------------------ modes and settings
 
@@ -333,8 +334,8 @@ def nearest_pixel_values(img: np.ndarray, camera: PinholeCamera, h: int, w: int)
 # ------------------------------------------------------------------------ the tracker term
 
 
-class EventTerm:
-    """The event loss as a tracker extra term (see ``slam.tracker`` for the protocol).
+class EventTerm(TrackerTerm):
+    """The event loss as a tracker extra term (``slam.tracker.TrackerTerm``).
 
     model: the scene model (frozen by the tracker); camera: the dataset camera; dataset: the
     (possibly ``SparseRGBD``) dataset, used to rebuild the event window on resume and, in
@@ -354,7 +355,7 @@ class EventTerm:
         self.tau = int(tau)
         self.seed = int(seed)
         self.select_by_term = settings.select_by == "event"
-        # read by slam.system: per-frame overrides of the tracker (None = the tracker's own)
+        # per-frame overrides of the tracker (None = the tracker's own)
         self.event_only_iters = settings.event_only_iters
         self.event_only_lr = settings.event_only_lr
         self.best_pose = settings.best_pose

@@ -26,17 +26,11 @@ Without the event loss, τ > 1 gives NICE-SLAM at frame gap τ, ``events.baselin
 
 Extra tracking terms (the EvenNICER event loss)
 -----------------------------------------------
-:func:`build_extra_terms` ``(cfg, model, dataset, device) -> list`` returns ``[]`` when
-``events.enabled`` is false; otherwise it calls ``evennicer.slam.event_loss.build_terms`` with the
-same arguments (``evennicer.slam.event_loss.build_event_terms``; the events layer attaches
-``dataset.event_source`` first). Each term follows the protocol in :mod:`evennicer.slam.tracker`
-(``begin_frame``, ``loss``, optional ``end_frame``, ``state_dict``/``load_state_dict``,
-``select_by_term``). Optional term hooks read here: ``iterations(rgbd, default_iters)`` and
-``learning_rate(rgbd, default_lr)`` (per-frame overrides, e.g. on event-only frames; without
-them ``events.event_only_iters`` / ``events.event_only_lr`` apply on frames without RGB-D),
-``trans_lr_factor(rgbd)`` (the translation's lr relative to the frame's lr), a
-``best_pose`` attribute (``pre_step`` / ``post_step``, overriding ``tracking.best_pose``), and
-``begin_frame(..., n_iters=N)`` receives the frame's iteration count when it accepts it.
+:func:`build_extra_terms` returns ``[]`` when ``events.enabled`` is false, else
+``slam.event_loss.build_terms(...)``: :class:`evennicer.slam.tracker.TrackerTerm` instances.
+Per frame the scheduler asks each term for the initial guess (``initial_guess``), the frame's
+iterations, lr and translation lr factor, calls ``begin_frame``, lets the tracker add ``loss``,
+and calls ``end_frame`` with the final pose; ``state_dict`` goes into checkpoints.
 
 Lost tracking (no ground truth used): see :class:`evennicer.slam.tracker.LostDetector`. The run
 stops, ``summary.json`` gets ``status: lost`` and ``failed_at`` = n, the number of frames
@@ -63,21 +57,16 @@ from ..runs import RunDir, atomic_path
 from .checkpoint import load_latest, save_checkpoint
 from .keyframes import Keyframe, keyframe_due
 from .mapper import Mapper, init_online_geometry
-from .tracker import LostDetector, ReferenceFrame, Tracker
+from .tracker import LostDetector, ReferenceFrame, Tracker, TrackerTerm
 
 
-def build_extra_terms(cfg: Config, model, dataset, device: torch.device) -> list:
+def build_extra_terms(cfg: Config, model, dataset, device: torch.device) -> list[TrackerTerm]:
     """The extra tracking loss terms: [] for NICE-SLAM, the event loss for EvenNICER."""
     if not cfg.events.enabled:
         return []
-    try:
-        from . import event_loss
-    except ImportError as e:
-        raise ConfigError(f"events.enabled: the event loss is not available ({e})") from None
-    build = getattr(event_loss, "build_event_terms", None) or getattr(event_loss, "build_terms", None)
-    if build is None:
-        raise ConfigError("events.enabled: evennicer.slam.event_loss has no build_event_terms()")
-    return list(build(cfg, model, dataset, device))
+    from .event_loss import build_terms
+
+    return list(build_terms(cfg, model, dataset, device))
 
 
 def method_name(cfg: Config) -> str:
@@ -213,7 +202,7 @@ class SLAM:
             "tracker": self.tracker.state_dict(),
             "mapper": self.mapper.state_dict(),
             "lost": self.lost.state_dict(),
-            "terms": [t.state_dict() if hasattr(t, "state_dict") else None for t in self.terms],
+            "terms": [t.state_dict() for t in self.terms],
         }
 
     def load_state_dict(self, ck: dict) -> None:
@@ -228,7 +217,7 @@ class SLAM:
         self.mapper.load_state_dict(ck["mapper"])
         self.lost.load_state_dict(ck["lost"])
         for t, st in zip(self.terms, ck.get("terms", [])):
-            if st is not None and hasattr(t, "load_state_dict"):
+            if st is not None:
                 t.load_state_dict(st)
 
     def checkpoint(self) -> None:
@@ -248,15 +237,6 @@ class SLAM:
         self.run_dir.log(f"resume after {len(self.state.frame_ids)} frames")
 
     # ------------------------------------------------------------------ one frame
-    def _term_attr(self, name: str, default):
-        for t in self.terms:
-            v = getattr(t, name, None)
-            if v is None:  # EventTerm keeps its resolved settings in .s
-                v = getattr(getattr(t, "s", None), name, None)
-            if v is not None:
-                return v
-        return default
-
     def _reference(self) -> ReferenceFrame:
         """The latest RGB-D frame (images kept in memory; re-read after a resume)."""
         s = self.state
@@ -269,21 +249,14 @@ class SLAM:
         return ReferenceFrame(t_ref, self._ref_img[1], self._ref_img[2], s.ref[1])
 
     def _frame_step(self, rgbd: bool) -> tuple[int, float, float]:
-        """(iterations, lr, translation lr factor) of a frame."""
+        """(iterations, lr, translation lr factor) of a frame: the tracker's, as the terms set
+        them (the event loss's on event-only frames)."""
         cfg = self.cfg
         iters, lr, tf = cfg.tracking.iters, cfg.tracking.lr, 1.0
-        if not rgbd:
-            if cfg.events.event_only_iters is not None:
-                iters = cfg.events.event_only_iters
-            if cfg.events.event_only_lr is not None:
-                lr = cfg.events.event_only_lr
         for term in self.terms:
-            if hasattr(term, "iterations"):
-                iters = int(term.iterations(rgbd, iters))
-            if hasattr(term, "learning_rate"):
-                lr = float(term.learning_rate(rgbd, lr))
-            if hasattr(term, "trans_lr_factor"):
-                tf *= float(term.trans_lr_factor(rgbd))
+            iters = int(term.iterations(rgbd, iters))
+            lr = float(term.learning_rate(rgbd, lr))
+            tf *= float(term.trans_lr_factor(rgbd))
         return iters, lr, tf
 
     def _initial_guess(self) -> np.ndarray:
@@ -308,24 +281,20 @@ class SLAM:
             self.last_loss = float("nan")
             if first:
                 for term in self.terms:  # lets a term start its state (no loss is evaluated)
-                    term.begin_frame(frame, c2w, ReferenceFrame(-1, None, None, c2w), rgbd)
+                    term.begin_frame(frame, c2w, ReferenceFrame(-1, None, None, c2w), rgbd, 0)
         else:
             init = self._initial_guess()
             ref = self._reference()
             for term in self.terms:
                 init = term.initial_guess(frame, init, ref)
             iters, lr, tf = self._frame_step(rgbd)
+            best_pose = None
             for term in self.terms:
-                try:
-                    term.begin_frame(frame, init, ref, rgbd, n_iters=iters)
-                except TypeError:
-                    term.begin_frame(frame, init, ref, rgbd)
-            best_pose = self._term_attr("best_pose", None)
-            if best_pose is not None and best_pose != self.tracker.cfg.best_pose:
-                self.tracker.cfg = dataclasses.replace(cfg.tracking, best_pose=best_pose)
+                term.begin_frame(frame, init, ref, rgbd, iters)
+                best_pose = term.best_pose or best_pose
             res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
-                                     iters=iters, lr=lr, trans_lr_factor=tf)
+                                     iters=iters, lr=lr, trans_lr_factor=tf, best_pose=best_pose)
             self.last_loss = res.loss
             record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
                           event_loss=res.extra_loss, n_rays=res.n_rays)
@@ -355,8 +324,7 @@ class SLAM:
             s.ref = (t, np.array(c2w))
             self._ref_img = (t, frame.rgb, frame.depth)
         for term in self.terms:
-            if hasattr(term, "end_frame"):
-                term.end_frame(frame, c2w)
+            term.end_frame(frame, c2w)
         s.records.append(record)
         s.frame_ids.append(t)
         s.est.append(np.array(c2w, dtype=np.float64))

@@ -27,22 +27,16 @@ computed before the step but the tensor kept is the one after it.
 
 Extra terms (the EvenNICER event loss plugs in here)
 -----------------------------------------------------
-Any object with::
-
-    begin_frame(frame: Frame, init_c2w: np.ndarray (4, 4), ref: ReferenceFrame, rgbd: bool) -> None
-    loss(c2w: torch.Tensor (4, 4) float32 on the device, differentiable, iteration: int) -> scalar
-
-and optionally ``end_frame(frame, c2w_est: np.ndarray) -> None``,
-``state_dict() -> dict`` / ``load_state_dict(dict)`` (saved in checkpoints), and an attribute
-``select_by_term = True`` to pick the best pose by that term's loss alone (the original
-EvenNICER chooses by event loss). ``ReferenceFrame`` is the latest RGB-D frame t_GT < t
-(index, rgb, depth, estimated c2w); events for k = t_GT+1..t are the term's business (it gets
-``frame`` every frame, and the dataset from its factory).
+A :class:`TrackerTerm` adds ``term.loss(c2w, iteration)`` to every iteration's loss; the
+scheduler (``slam.system``) calls its other methods around each frame. ``ReferenceFrame`` is the
+latest RGB-D frame t_GT < t (index, rgb, depth, estimated c2w); events for k = t_GT+1..t are the
+term's business (it gets ``frame`` every frame, and the dataset from its factory).
 """
 
 from __future__ import annotations
 
 import contextlib
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,6 +56,50 @@ class ReferenceFrame:
     rgb: np.ndarray | None
     depth: np.ndarray | None
     c2w: np.ndarray
+
+
+class TrackerTerm(ABC):
+    """An extra loss term of the tracker, and its hooks into the frame schedule.
+
+    ``select_by_term``: the best pose is picked by this term's loss alone (the original EvenNICER
+    picks by event loss); ``best_pose``: overrides ``tracking.best_pose`` (None = keep it)."""
+
+    select_by_term: bool = False
+    best_pose: str | None = None
+
+    def initial_guess(self, frame, init_c2w: np.ndarray, ref: ReferenceFrame) -> np.ndarray:
+        """The pose (4, 4) tracking of ``frame`` starts from, given the scheduler's guess."""
+        return np.asarray(init_c2w, dtype=np.float64)
+
+    @abstractmethod
+    def begin_frame(self, frame, init_c2w: np.ndarray, ref: ReferenceFrame, rgbd: bool,
+                    n_iters: int) -> None:
+        """Before tracking ``frame`` from ``init_c2w`` (4, 4) for ``n_iters`` iterations."""
+
+    @abstractmethod
+    def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
+        """Scalar loss at c2w (4, 4) float32 (differentiable) on iteration ``iteration``."""
+
+    def end_frame(self, frame, c2w_est: np.ndarray) -> None:
+        """After ``frame`` is tracked (and mapped), with its final pose (4, 4)."""
+        return None
+
+    def iterations(self, rgbd: bool, default_iters: int) -> int:
+        return int(default_iters)
+
+    def learning_rate(self, rgbd: bool, default_lr: float) -> float:
+        return float(default_lr)
+
+    def trans_lr_factor(self, rgbd: bool) -> float:
+        """The translation's lr relative to the frame's."""
+        return 1.0
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (on resume)."""
+        return None
 
 
 @dataclass
@@ -217,12 +255,14 @@ class Tracker:
 
     # ------------------------------------------------------------------ tracking
     def track(self, model, rgb: np.ndarray | None, depth: np.ndarray | None,
-              init_c2w: np.ndarray, extra_terms: list | None = None, iters: int | None = None,
-              lr: float | None = None, trans_lr_factor: float = 1.0) -> TrackResult:
+              init_c2w: np.ndarray, extra_terms: list[TrackerTerm] | None = None,
+              iters: int | None = None, lr: float | None = None, trans_lr_factor: float = 1.0,
+              best_pose: str | None = None) -> TrackResult:
         """Optimise the pose of one frame from ``init_c2w`` (4, 4). RGB-D (rgb (H, W, 3),
         depth (H, W)) may be None on event-only frames; then only ``extra_terms`` drive it, and
         with no terms the initial guess is returned unchanged. ``iters`` / ``lr`` override the
-        config's for this frame; the translation's lr is ``lr * trans_lr_factor``."""
+        config's for this frame; the translation's lr is ``lr * trans_lr_factor``; ``best_pose``
+        overrides ``tracking.best_pose``."""
         extra_terms = list(extra_terms or [])
         rgbd = rgb is not None and depth is not None
         n_iters = self.cfg.iters if iters is None else iters
@@ -232,7 +272,8 @@ class Tracker:
         with frozen(model):
             rgbd_f = self.rgbd_loss_fn(model, rgb, depth) if rgbd else None
             return self._optimise(init_c2w, rgbd_f, extra_terms, n_iters,
-                                  self.cfg.lr if lr is None else lr, trans_lr_factor)
+                                  self.cfg.lr if lr is None else lr, trans_lr_factor,
+                                  best_pose or self.cfg.best_pose)
 
     def _evaluate(self, c2w: torch.Tensor, rgbd_f, terms: list, it: int) -> _Eval | None:
         """The loss at ``c2w`` and its parts; None when no term has anything to measure (no
@@ -252,7 +293,7 @@ class Tracker:
             t = term.loss(c2w, it)
             ev.extra = t if ev.extra is None else ev.extra + t
             ev.total = t if ev.total is None else ev.total + t
-            if getattr(term, "select_by_term", False):
+            if term.select_by_term:
                 term_sel = t if term_sel is None else term_sel + t
         if term_sel is not None:
             ev.sel = term_sel
@@ -260,7 +301,7 @@ class Tracker:
             ev.sel = ev.total
         return ev
 
-    def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr, trans_lr_factor=1.0
+    def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr, trans_lr_factor, best_pose
                   ) -> TrackResult:
         cfg = self.cfg
         pose = PoseParam(init_c2w, cfg.parametrization, self.device)
@@ -269,7 +310,7 @@ class Tracker:
         best = pose.snapshot()
         best_sel = float("inf")
         best_ev: _Eval | None = None
-        pre = cfg.best_pose == "pre_step"
+        pre = best_pose == "pre_step"
         any_rays = False
         skipped: dict[str, int] = {}
 
