@@ -63,12 +63,10 @@ METHODS = {
 }
 #: one change each on top of a base method: (base, overrides)
 ABLATIONS = {
-    "abl_prior": ("default", ["events.motion_prior=0.01"]),
     "abl_lr3x": ("default", ["events.event_only_lr=0.003"]),
     # a third of the lr on event-only frames: Adam's steps have the lr's size however flat the
     # event loss is, so a smaller lr means less jitter (and less reach)
     "abl_ev03": ("default", ["events.event_only_lr=0.0003"]),
-    "abl_se3": ("default", ["tracking.parametrization=se3"]),
     # translation lr on event-only frames (default 0: translation from the constant-speed guess)
     "abl_tf03": ("default", ["events.event_only_trans_lr_factor=0.3"]),
     "abl_tf1": ("default", ["events.event_only_trans_lr_factor=1"]),
@@ -88,10 +86,8 @@ ABLATIONS = {
     "nice_x_lr3": ("nice_x", ["tracking.lr=0.003"]),
     "abl_lr3": ("default", ["tracking.lr=0.003"]),
     "abl_lr3_ev1": ("default", ["tracking.lr=0.003", "events.event_only_lr=0.001"]),
-    "dense_prior": ("dense", ["events.motion_prior=0.05"]),
     "dense_ref_render": ("dense", ["events.reference=render"]),
     "dense_k9": ("dense", ["events.kernel_sizes=[9]", "events.kernel_schedule=sum"]),
-    "sparse_gtref_prior": ("sparse_gtref", ["events.motion_prior=0.05"]),
 }
 for _k, (_base, _v) in ABLATIONS.items():
     METHODS[_k] = (METHODS[_base][0], METHODS[_base][1] + _v)
@@ -299,7 +295,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", nargs="+", default=SCENES)
     ap.add_argument("--methods", nargs="+",
-                    default=["nice_x", "nice_s", "default", "paper", "faithful", "sparse"])
+                    default=["nice_x", "nice_s", "default", "paper", "faithful"], choices=sorted(METHODS))
     ap.add_argument("--frames", type=int, default=31)
     ap.add_argument("--width", type=int, default=160)
     ap.add_argument("--height", type=int, default=90)

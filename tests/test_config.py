@@ -121,8 +121,11 @@ def test_every_config_key_has_a_one_line_doc():
 
 
 def test_deleted_keys_are_rejected():
-    """Keys nothing read were deleted; a file that still sets one stops with a one-line error."""
-    for key in ("output.plots=true", "decoders.pos_embedding=fourier"):
+    """Keys nothing read, or that measurements rejected, were deleted; a file that still sets one
+    stops with a one-line error."""
+    for key in ("output.plots=true", "decoders.pos_embedding=fourier", "tracking.gt_camera=true",
+                "tracking.parametrization=se3", "tracking.best_pose_metric=residual",
+                "events.motion_prior=0.01", "events.sparse_event_fraction=0.5"):
         with pytest.raises(ConfigError, match="unknown key"):
             load_config(None, [key])
 

@@ -64,10 +64,10 @@ def test_mode_presets_and_explicit_keys_win():
     assert d.render_depth != "gt" and d.downsample == "area"
     assert (d.loss, d.reference) == ("sparse", "render") and p.loss == f.loss == "dense"
     # an explicit key beats the mode
-    g = el.resolve_settings(EventsConfig(mode="faithful", unblurred_weight=0.5, render_depth="uniform",
+    g = el.resolve_settings(EventsConfig(mode="faithful", unblurred_weight=0.5, render_depth="initial",
                                          kernel_sizes=[15, 5]))
     assert (g.unblurred_weight, g.render_depth, g.kernel_sizes, g.kernel_weights) == \
-        (0.5, "uniform", (15, 5), (1.0, 1.0))
+        (0.5, "initial", (15, 5), (1.0, 1.0))
     with pytest.raises(ConfigError):
         el.resolve_settings(EventsConfig(kernel_sizes=[9, 5], kernel_weights=[1.0]))
     with pytest.raises(ValueError):
@@ -181,17 +181,6 @@ def test_downsampling_area_keeps_totals_nearest_drops():
     img = torch.rand(3, 48, 64)
     m = el.downsample_image(img, 7, 9, "area")
     assert float(m.mean()) == pytest.approx(float(img.mean()), rel=1e-4)
-
-
-def test_pose_deviation_units():
-    a = torch.eye(4)
-    b = torch.eye(4)
-    b[0, 3] = 0.02  # 2 cm
-    assert float(el.pose_deviation(b, a)) == pytest.approx(4.0, rel=1e-4)
-    th = np.radians(1.0)
-    c = torch.eye(4)
-    c[:3, :3] = torch.as_tensor([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
-    assert float(el.pose_deviation(c, a)) == pytest.approx(1.0, rel=1e-3)
 
 
 def test_log_intensity_target_inverts_the_analytic_model():

@@ -38,11 +38,10 @@ class QuadraticTerm(TrackerTerm):
         return val
 
 
-def test_pose_param_starts_at_init_both_parametrizations():
+def test_pose_param_starts_at_init():
     init = slam_toy.trajectory(5)[4]
-    for kind in ("quat", "se3"):
-        p = PoseParam(init, kind, CPU)
-        np.testing.assert_allclose(p.matrix(p.snapshot()), init, atol=1e-6)
+    p = PoseParam(init, CPU)
+    np.testing.assert_allclose(p.matrix(p.snapshot()), init, atol=1e-6)
 
 
 def test_sample_pixels_respect_the_edge_margin():
@@ -81,11 +80,10 @@ def test_best_pose_selection_on_a_toy_loss(mode):
         assert ls[k + 1] > ls[k]
 
 
-@pytest.mark.parametrize("kind", ["quat", "se3"])
-def test_translation_lr_factor_scales_only_the_translation(kind):
+def test_translation_lr_factor_scales_only_the_translation():
     """trans_lr_factor 0 keeps the guess's translation (rotation still optimised); 0.5 moves
     it by about half of what factor 1 moves it (Adam's first steps are lr-sized)."""
-    cfg = cfg_for(f"tracking.parametrization={kind}", "tracking.const_speed=false")
+    cfg = cfg_for("tracking.const_speed=false")
     tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
     init = np.eye(4)
     init[:3, 3] = [0.05, -0.03, 0.02]
@@ -183,13 +181,12 @@ def test_tracking_loss_masks_outliers_and_holes():
     assert float(out.loss) == pytest.approx((0.01 + 0.01 + 0.0) / 0.01, rel=1e-4)
 
 
-@pytest.mark.parametrize("kind", ["quat", "se3"])
-def test_rgbd_tracking_of_a_perturbed_pose_decreases_the_error(kind):
+def test_rgbd_tracking_of_a_perturbed_pose_decreases_the_error():
     """Real tracker + renderer against the exact toy scene (no learned map). Outlier masking
     is off: at a pose a few cm off, the 10x-median rule drops the rays that disagree most, so the
     masked loss of the initial guess can be the smallest and "best pose" would keep it."""
     torch.manual_seed(0)
-    cfg = cfg_for(f"tracking.parametrization={kind}", "tracking.pixels=150",
+    cfg = cfg_for("tracking.pixels=150",
                   "tracking.handle_dynamic=false")
     model = slam_toy.AnalyticScene()
     ds = slam_toy.ToyDataset(3)

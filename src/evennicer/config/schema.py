@@ -124,14 +124,8 @@ class TrackingConfig:
     w_color: float = opt(0.5, lo=0.0, doc="weight of the colour term")
     handle_dynamic: bool = opt(True, doc="drop rays whose depth residual exceeds 10x the median")
     const_speed: bool = opt(True, doc="start from the constant-speed guess (else from the previous pose)")
-    parametrization: str = opt("quat", choices=("quat", "se3"),
-                               doc="pose increment: quaternion + translation, or se(3)")
     best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
                          doc="post_step = the original's off-by-one")
-    best_pose_metric: str = opt("loss", choices=("loss", "residual"),
-                                doc="pick the best pose by the mean |depth| + w_color |colour| "
-                                    "residual of all valid rays, or by the loss (the original)")
-    gt_camera: bool = opt(False, doc="use ground-truth poses (mapping-only runs)")
     lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
     lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")
     lost_max_jump: float = opt(1.0, lo=0.0, doc="translation jump per frame (m) that counts as lost")
@@ -227,16 +221,12 @@ class EventsConfig:
                            doc="dense = full render at `scale`; sparse = log-intensity loss at "
                                "sampled rays; null = mode's (default: sparse, faithful/paper: dense)")
     sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
-    sparse_event_fraction: float = opt(0.5, lo=0.0, hi=1.0,
-                                       doc="share of sparse rays drawn from pixels with events")
     event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
                                                        "null = mode's (faithful/paper: tracking.iters)")
     event_only_lr: float | None = opt(None, lo=0.0, doc="null = mode's (faithful/paper: tracking.lr)")
     event_only_trans_lr_factor: float | None = opt(
         None, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
                           "constant-speed guess); null = mode's (faithful/paper: 1)")
-    motion_prior: float | None = opt(None, lo=0.0,
-                                     doc="weight of a constant-velocity prior (per cm / degree)")
     prune_refresh: int | None = opt(None, lo=1,
                                     doc="sparse loss: the renderer's pruning pass runs on every "
                                         "k-th iteration of a frame and the others reuse it "
@@ -245,7 +235,7 @@ class EventsConfig:
                                doc="start each frame's tracking from event odometry against the "
                                    "last RGB-D frame (slam.event_odometry): rotation only, full "
                                    "pose, or none; null = mode's (default: rotation)")
-    render_depth: str | None = opt(None, choices=("gt", "initial", "warp", "uniform"),
+    render_depth: str | None = opt(None, choices=("gt", "initial", "warp"),
                                    doc="event-render samples on event-only frames: gt = the "
                                        "original's leak, initial = depth rendered at the guess, "
                                        "warp = the last RGB-D frame's depth warped to the guess")

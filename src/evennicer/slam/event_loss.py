@@ -54,7 +54,7 @@ pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).
 Sparse variant (``events.loss: sparse``)
 ----------------------------------------
 A log-intensity consistency loss at ``sparse_pixels`` rays (a share
-``sparse_event_fraction`` drawn without replacement from pixels with events, the rest uniform),
+``SPARSE_EVENT_FRACTION`` (half) drawn without replacement from pixels with events, the rest uniform),
 rendered with ``render_rays`` at full resolution: the analytic event model inverted,
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
 L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
@@ -66,7 +66,6 @@ Plugging into the tracker: :class:`EventTerm` implements the tracker's extra-ter
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -79,6 +78,9 @@ from .tracker import TrackerTerm
 
 # ------------------------------------------------------------------------ modes and settings
 
+#: Share of the sparse loss's rays drawn from pixels with events (the rest uniform).
+SPARSE_EVENT_FRACTION = 0.5
+
 #: Values a mode gives the null keys of ``EventsConfig``. ``None`` here = "the tracker's own"
 #: (event_only_iters -> tracking.iters, event_only_lr -> tracking.lr).
 MODE_PRESETS: dict[str, dict] = {
@@ -86,12 +88,12 @@ MODE_PRESETS: dict[str, dict] = {
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
                      event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                     motion_prior=0.0, prune_refresh=1, odometry="none"),
+                     prune_refresh=1, odometry="none"),
     "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                  motion_prior=0.0, prune_refresh=1, odometry="none"),
+                  prune_refresh=1, odometry="none"),
     # default: the sparse log-intensity loss against the map's own image at the reference pose,
     # rotation only on event-only frames, each frame's guess from event odometry; why each value
     # was chosen: docs/design.md, "The event loss's default".
@@ -99,7 +101,7 @@ MODE_PRESETS: dict[str, dict] = {
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
                     render_depth="warp", event_only_iters=None, event_only_lr=None,
-                    event_only_trans_lr_factor=0.0, motion_prior=0.0, prune_refresh=4,
+                    event_only_trans_lr_factor=0.0, prune_refresh=4,
                     odometry="rotation"),
 }
 
@@ -126,10 +128,8 @@ class EventSettings:
     event_only_iters: int | None
     event_only_lr: float | None
     event_only_trans_lr_factor: float
-    motion_prior: float
     contrast: float
     sparse_pixels: int
-    sparse_event_fraction: float
     prune_refresh: int
     odometry: str
 
@@ -299,14 +299,6 @@ def event_loss_value(pred: torch.Tensor, target: torch.Tensor,
     return weight * total
 
 
-def pose_deviation(c2w: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """Squared deviation of pose c2w (4, 4) from ref (4, 4) in (cm² + degree²):
-    |Δt|² / (1 cm)² + θ² / (1°)², with θ² ≈ ‖R − R_ref‖²_F / 2 (smooth at 0)."""
-    dt = c2w[:3, 3] - ref[:3, 3]
-    dr = ((c2w[:3, :3] - ref[:3, :3]) ** 2).sum() * 0.5
-    return (dt * dt).sum() / 1e-4 + dr * (180.0 / math.pi) ** 2
-
-
 def log_intensity_target(ref_log: torch.Tensor, events: torch.Tensor, contrast: float
                          ) -> torch.Tensor:
     """The analytic event model inverted: ln(gray(I_t)) ≈ ln(gray(I_ref)) + C · (pos − neg).
@@ -365,7 +357,6 @@ class EventTerm(TrackerTerm):
         self.active = False
         self.n_iters = 1
         self.last_event_loss = float("nan")
-        self._ref_scale: float | None = None
         self.init_t: torch.Tensor | None = None
         self._pruned: list | None = None  # the sparse rays' last pruning pass (prune_refresh)
         self._anchors: list[tuple[int, np.ndarray]] = []  # the last two RGB-D frames' estimates
@@ -398,7 +389,6 @@ class EventTerm(TrackerTerm):
         rgbd = frame.has_rgbd if rgbd is None else bool(rgbd)
         self.n_iters = self.iterations(rgbd, self.tracking_iters) if n_iters is None \
             else int(n_iters)
-        self._ref_scale = None
         self.active = False
         if not self._sync_window(frame, ref):
             return
@@ -455,11 +445,6 @@ class EventTerm(TrackerTerm):
         else:
             opt, sel = self._dense_loss(c2w, iteration)
         self.last_event_loss = float(sel.detach())
-        if self.s.motion_prior > 0 and self.init_t is not None:
-            if self._ref_scale is None:
-                self._ref_scale = max(float(sel.detach()), 1e-12)
-            prior = self.s.motion_prior * self._ref_scale * pose_deviation(c2w, self.init_t)
-            opt, sel = opt + prior, sel + prior
         return opt + (sel - opt).detach()
 
     def end_frame(self, frame, c2w_est: np.ndarray | None = None) -> None:
@@ -513,10 +498,10 @@ class EventTerm(TrackerTerm):
         w.add(t, frame.events if frame.events is not None else self._events(t))
         self.window = w
 
-    def _render_depth_source(self, frame, rgbd: bool) -> np.ndarray | None | str:
+    def _render_depth_source(self, frame, rgbd: bool) -> np.ndarray | str:
         """Full-res depth (H, W) (the frame's own on RGB-D frames; on event-only frames the
         hidden GT (``gt``) or the reference frame's depth warped to the initial guess
-        (``warp``)), ``"initial"`` or None (uniform samples only). ``warp`` falls back to
+        (``warp``)), or ``"initial"`` (rendered at the guess). ``warp`` falls back to
         ``initial`` while the reference has no depth or pose (the first frames of a resume)."""
         if rgbd and frame.depth is not None:
             return frame.depth
@@ -528,9 +513,7 @@ class EventTerm(TrackerTerm):
             if ref_d is not None and ref_c2w is not None:
                 return warp_depth(self.camera, ref_d, ref_c2w, self.init_t.double().cpu().numpy())
             return "initial"
-        if self.s.render_depth == "initial":
-            return "initial"
-        return None
+        return "initial"
 
     # -- rendering ---------------------------------------------------------------
     def _render(self, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
@@ -643,7 +626,7 @@ class EventTerm(TrackerTerm):
         H, W = acc.shape[-2:]
         gen = np.random.default_rng(self.seed * 100003 + t)
         n = int(s.sparse_pixels)
-        n_ev = int(round(n * s.sparse_event_fraction))
+        n_ev = int(round(n * SPARSE_EVENT_FRACTION))
         ev_idx = np.flatnonzero(acc.sum(0).reshape(-1) > 0)
         picks = []
         if n_ev > 0 and ev_idx.size > 0:
@@ -710,4 +693,4 @@ def build_terms(cfg, model, dataset, device: torch.device) -> list:
 __all__ = ["EventSettings", "EventTerm", "EventWindow", "MODE_PRESETS", "accumulation_window",
            "blurred_target", "build_terms", "default_sigma", "downsample_events",
            "downsample_image", "event_loss_value", "kernel_plan", "log_intensity_target",
-           "pose_deviation", "reference_index", "resolve_settings", "selection_plan"]
+           "reference_index", "resolve_settings", "selection_plan"]

@@ -276,7 +276,7 @@ class SLAM:
         rgbd = self.ds.is_rgbd(t)
         gt = frame.c2w
         record = {"frame": t, "timestamp": float(frame.timestamp), "rgbd": int(rgbd), "iters": 0}
-        if first or cfg.tracking.gt_camera:
+        if first:
             c2w = np.array(gt if gt is not None else np.eye(4), dtype=np.float64)
             self.last_loss = float("nan")
             if first:

@@ -1,13 +1,8 @@
 """The tracker (NICE-SLAM's), with a pluggable extra loss for EvenNICER.
 
-Pose parametrisation (``tracking.parametrization``):
-
-* ``quat``: the optimised vector is NICE-SLAM's ``[qw, qx, qy, qz, tx, ty, tz]`` (world frame),
-  matrix via ``geometry.tensor_to_c2w`` (non-unit quaternions implicitly normalised);
-* ``se3``: a right increment on the initial guess, ``c2w = init @ se3_exp([rho, omega])`` with
-  ``rho, omega`` starting at zero (translation and rotation in the camera frame of ``init``).
-
-In both, rotation and translation are separate Adam groups: rotation lr = lr · rot_lr_factor.
+The optimised vector is NICE-SLAM's ``[qw, qx, qy, qz, tx, ty, tz]`` (world frame), matrix via
+``geometry.tensor_to_c2w`` (non-unit quaternions implicitly normalised); rotation and
+translation are separate Adam groups: rotation lr = lr · rot_lr_factor.
 A fresh Adam per frame. Grids and decoders are frozen and out of autograd while tracking
 (``requires_grad`` off, restored afterwards), so no ``.grad`` accumulates on model parameters.
 
@@ -17,10 +12,7 @@ the GT depth are dropped; render with stage ``color`` and the GT depth; L = Σ |
 + w_color Σ |c−ĉ| with outlier masking (:func:`.losses.tracking_loss`). Extra terms add
 ``term.loss(c2w, iteration)``.
 
-Best pose (``tracking.best_pose``, scored by ``tracking.best_pose_metric``: ``loss`` = the loss,
-as the original (default); ``residual`` = the mean |D−D̂| + w_color Σ|c−ĉ| over all valid rays on
-RGB-D frames, which does not reward poses that push rays out of the outlier mask, but gave a
-worse trajectory in one short synthetic trial, so it is not the default): ``pre_step`` evaluates each
+Best pose (``tracking.best_pose``, scored by the loss): ``pre_step`` evaluates each
 iteration's loss at the tensor *before* its step and keeps that tensor, plus one evaluation
 after the last step (no off-by-one); ``post_step`` reproduces the original: the loss is
 computed before the step but the tensor kept is the one after it.
@@ -43,7 +35,7 @@ import numpy as np
 import torch
 
 from ..config import RenderingConfig, TrackingConfig
-from ..geometry import PinholeCamera, c2w_to_tensor, camera_rays, se3_exp, tensor_to_c2w
+from ..geometry import PinholeCamera, c2w_to_tensor, camera_rays, tensor_to_c2w
 from .losses import tracking_loss
 
 
@@ -126,19 +118,11 @@ class TrackResult:
 class PoseParam:
     """The optimised pose: two leaf tensors (rotation part, translation part) and ``c2w()``."""
 
-    def __init__(self, init_c2w: np.ndarray, parametrization: str, device: torch.device):
-        self.kind = parametrization
+    def __init__(self, init_c2w: np.ndarray, device: torch.device):
         init = torch.as_tensor(init_c2w, dtype=torch.float32)
-        self.init = init.to(device)
-        if parametrization == "quat":
-            t = c2w_to_tensor(init).to(device)
-            self.rot = t[:4].clone().requires_grad_(True)
-            self.trans = t[4:].clone().requires_grad_(True)
-        elif parametrization == "se3":
-            self.rot = torch.zeros(3, device=device, requires_grad=True)
-            self.trans = torch.zeros(3, device=device, requires_grad=True)
-        else:
-            raise ValueError(f"unknown parametrization {parametrization!r}")
+        t = c2w_to_tensor(init).to(device)
+        self.rot = t[:4].clone().requires_grad_(True)
+        self.trans = t[4:].clone().requires_grad_(True)
 
     def params(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.rot, self.trans
@@ -147,9 +131,7 @@ class PoseParam:
         """(4, 4) float32, differentiable in the parameters."""
         rot = self.rot if rot is None else rot
         trans = self.trans if trans is None else trans
-        if self.kind == "quat":
-            return tensor_to_c2w(torch.cat([rot, trans]))
-        return self.init @ se3_exp(torch.cat([trans, rot]))
+        return tensor_to_c2w(torch.cat([rot, trans]))
 
     def snapshot(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.rot.detach().clone(), self.trans.detach().clone()
@@ -284,8 +266,6 @@ class Tracker:
             if lo is not None and lo.n_used > 0:
                 ev.total = ev.rgbd = lo.loss
                 ev.resid, ev.n = lo.depth_residual, lo.n_used
-                if self.cfg.best_pose_metric == "residual":
-                    ev.sel = torch.tensor(lo.select)
         if ev.total is None and not terms:
             return None
         term_sel = None
@@ -304,7 +284,7 @@ class Tracker:
     def _optimise(self, init_c2w, rgbd_f, terms, n_iters, lr, trans_lr_factor, best_pose
                   ) -> TrackResult:
         cfg = self.cfg
-        pose = PoseParam(init_c2w, cfg.parametrization, self.device)
+        pose = PoseParam(init_c2w, self.device)
         opt = torch.optim.Adam([{"params": [pose.rot], "lr": lr * cfg.rot_lr_factor},
                                 {"params": [pose.trans], "lr": lr * trans_lr_factor}])
         best = pose.snapshot()
