@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_output_args, emit
+from .common import add_output_args, emit, positive_float
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -17,7 +17,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="parallel jobs (local: default 1; ray: CPUs of a local cluster)")
     p.add_argument("--root", default=None, help="value of {root} in the suite's scene paths (replica)")
-    p.add_argument("--timeout", type=float, default=None, help="seconds per command before it is killed")
+    p.add_argument("--timeout", type=positive_float, default=None,
+                   help="seconds per command before it is killed")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and what is done; run nothing")
     p.add_argument("--report-only", action="store_true",
                    help="run nothing; write the tables and chart of the jobs finished so far")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from ..config import Config, load_config
@@ -34,3 +35,34 @@ def emit(args: argparse.Namespace, result: dict, text: str | None = None) -> Non
         sys.stdout.write("\n")
     elif text and not getattr(args, "quiet", False):
         print(text)
+
+
+def _number(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number (not NaN or inf), got {text!r}")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (NaN and inf are refused)."""
+    return _number(text)
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite float > 0 (learning rates, timeouts)."""
+    v = _number(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite float >= 0."""
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v

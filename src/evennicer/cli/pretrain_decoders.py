@@ -14,7 +14,7 @@ import sys
 import time
 
 from ..errors import ConfigError
-from .common import add_config_args, add_output_args, emit, load
+from .common import add_config_args, add_output_args, emit, finite_float, load, positive_float
 
 
 def _int_list(text: str) -> list[int]:
@@ -41,14 +41,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iters-middle", type=int, default=1500)
     p.add_argument("--iters-fine", type=int, default=1000)
     p.add_argument("--batch", type=int, default=1024, help="points per scene per iteration")
-    p.add_argument("--lr-grid", type=float, default=0.02)
-    p.add_argument("--lr-decoder", type=float, default=0.002)
-    p.add_argument("--fourier-scale", type=float, default=None,
+    p.add_argument("--lr-grid", type=positive_float, default=0.02)
+    p.add_argument("--lr-decoder", type=positive_float, default=0.002)
+    p.add_argument("--fourier-scale", type=positive_float, default=None,
                    help="scale of the Fourier matrix B (default: decoders.fourier_scale of the config)")
     p.add_argument("--held-out", default="room0:2000,office2:2000",
                    help="PRESET:SEED scenes for the frozen-decoder check ('' = none)")
     p.add_argument("--fit-iters", type=int, default=300, help="grid-fitting iterations of the check")
-    p.add_argument("--softness", type=float, default=0.0,
+    p.add_argument("--softness", type=finite_float, default=0.0,
                    help="tau (m) of soft labels sigmoid((z - depth) / tau) near surfaces; 0 = binary")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
@@ -66,11 +66,24 @@ def main(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
-        seeds = _int_list(args.seeds)
-        held = [(a.split(":")[0], int(a.split(":")[1])) for a in args.held_out.split(",") if a.strip()]
     except ValueError:
-        raise ConfigError(f"--size/--seeds/--held-out: could not parse {args.size!r}, {args.seeds!r}, "
-                          f"{args.held_out!r} (expected 80x45, 1000,1001 or 1000-1003, room0:2000)") from None
+        raise ConfigError(f"--size: expected WxH such as 80x45, got {args.size!r}") from None
+    if w < 1 or h < 1:
+        raise ConfigError(f"--size: expected a positive WxH such as 80x45, got {args.size!r}")
+    try:
+        seeds = _int_list(args.seeds)
+    except ValueError:
+        raise ConfigError(f"--seeds: expected integers such as 1000,1001 or 1000-1003, got "
+                          f"{args.seeds!r}") from None
+    held = []
+    for part in (x.strip() for x in args.held_out.split(",")):
+        if not part:
+            continue
+        name, _, seed = part.partition(":")
+        try:
+            held.append((name.strip(), int(seed)))
+        except ValueError:
+            raise ConfigError(f"--held-out: expected PRESET:SEED such as room0:2000, got {part!r}") from None
     presets = [x.strip() for x in args.presets.split(",") if x.strip()]
     from ..data.synth import PRESETS
 

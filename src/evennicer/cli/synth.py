@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .common import add_output_args, emit
+from .common import add_output_args, emit, positive_float
 
 
 def configure(p):
@@ -15,7 +15,7 @@ def configure(p):
     p.add_argument("--height", type=int, default=180, help="image height (default 180)")
     p.add_argument(
         "--speed",
-        type=float,
+        type=positive_float,
         default=1.0,
         help="camera speed factor; 1 = Replica-like 1 cm/frame (default 1); "
         ">= 1.7 keeps every 5th frame >= 5 cm apart",

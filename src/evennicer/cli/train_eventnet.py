@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_output_args, emit
+from .common import add_output_args, emit, finite_float, nonnegative_float, positive_float
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -18,17 +18,19 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="weights file to write (a checkpoint goes to OUT.ckpt)")
     p.add_argument("--val", nargs="+", default=[], metavar="DIR", help="held-out scenes for validation")
     p.add_argument("--tau-max", type=int, default=5, help="frame gaps 1..TAU_MAX (default 5)")
-    p.add_argument("--scale", type=float, default=0.15,
+    p.add_argument("--scale", type=finite_float, default=0.15,
                    help="event scale: inputs area-mean, targets area-sum down-sampled; 1 = full resolution")
     p.add_argument("--crop", type=int, default=None, help="random square crops of this size (pixels)")
     p.add_argument("--base", type=int, default=16, help="U-Net base width (paper 64)")
     p.add_argument("--heads", type=int, choices=(1, 2), default=2, help="2 = add the 'event exists' head")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--steps", type=int, default=None, help="optimiser steps")
-    g.add_argument("--epochs", type=float, default=None, help="epochs over all pairs (default 1)")
+    g.add_argument("--epochs", type=positive_float, default=None, help="epochs over all pairs (default 1)")
     p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (cosine decay to 0.1x)")
-    p.add_argument("--bce-weight", type=float, default=0.1, help="weight of the existence-head BCE")
+    p.add_argument("--lr", type=positive_float, default=1e-3,
+                   help="Adam learning rate (cosine decay to 0.1x)")
+    p.add_argument("--bce-weight", type=nonnegative_float, default=0.1,
+                   help="weight of the existence-head BCE")
     p.add_argument("--augment", action="store_true",
                    help="render-like current image (blur, noise, colour shift, point sampling), "
                         "flips, time reversal")

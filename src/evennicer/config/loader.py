@@ -8,6 +8,7 @@ that set it, so an error names the file and the dotted key path.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -174,6 +175,15 @@ def _coerce(value: Any, tp: Any) -> tuple[bool, Any]:
     return False, value
 
 
+def _all_finite(v: Any) -> bool:
+    """False for a NaN / inf float anywhere in ``v`` (nested lists too)."""
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, list):
+        return all(_all_finite(x) for x in v)
+    return True
+
+
 def build(cls: type, data: dict, prov: dict, prefix: str = "") -> Any:
     """Build dataclass ``cls`` from ``data``, validating every key."""
     if not isinstance(data, dict):
@@ -195,6 +205,11 @@ def build(cls: type, data: dict, prov: dict, prefix: str = "") -> Any:
         meta = fields[key].metadata
         if not ok:
             raise ConfigError(f"{_source(prov, path)}: {path}: expected {_type_name(tp)}, got {value!r}")
+        if not _all_finite(v):
+            raise ConfigError(f"{_source(prov, path)}: {path}: expected a finite number (not NaN "
+                              f"or inf), got {value!r}")
+        if meta.get("positive") and v is not None and not v > 0:
+            raise ConfigError(f"{_source(prov, path)}: {path}: expected a value > 0, got {v!r}")
         if v is not None and meta.get("choices") and v not in meta["choices"]:
             raise ConfigError(f"{_source(prov, path)}: {path}: expected one of "
                               f"{', '.join(map(str, meta['choices']))}, got {v!r}")

@@ -13,9 +13,10 @@ from typing import Any
 
 
 def opt(default: Any, *, lo: float | None = None, hi: float | None = None,
-        choices: tuple | None = None, doc: str = "") -> Any:
-    """A dataclass field with validation metadata. Mutable defaults are copied per instance."""
-    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+        choices: tuple | None = None, doc: str = "", positive: bool = False) -> Any:
+    """A dataclass field with validation metadata. Mutable defaults are copied per instance.
+    ``positive``: the value must be > 0 (learning rates). Floats must be finite (no NaN/inf)."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc, "positive": positive}
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda d=default: _deepcopy(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -87,7 +88,7 @@ class DecodersConfig:
                             "nice = NICE-SLAM's middle_fine.pt at `weights`")
     weights: str | None = opt(None, doc="path of decoder weights; None = bundled file")
     freeze_after_calls: int = opt(3, lo=0, doc="online geometry decoders frozen after N map calls")
-    lr: float = opt(0.003, lo=0.0, doc="online geometry decoder learning rate (x lr_factor)")
+    lr: float = opt(0.003, positive=True, doc="online geometry decoder learning rate (x lr_factor)")
 
 
 @dataclass
@@ -114,7 +115,7 @@ class RenderingConfig:
 class TrackingConfig:
     iters: int = opt(10, lo=0)
     pixels: int = opt(200, lo=1)
-    lr: float = opt(0.001, lo=0.0)
+    lr: float = opt(0.001, positive=True)
     rot_lr_factor: float = opt(1.0, lo=0.0, doc="rotation lr = lr * factor (NICE seperate_LR: 0.2)")
     ignore_edge_w: int = opt(20, lo=0)
     ignore_edge_h: int = opt(20, lo=0)
@@ -143,19 +144,19 @@ class MappingConfig:
     keyframe_every: int = opt(50, lo=1)
     keyframe_selection: str = opt("overlap", choices=("overlap", "overlap_topk", "global"))
     ba: bool = opt(True)
-    ba_cam_lr: float = opt(0.001, lo=0.0)
+    ba_cam_lr: float = opt(0.001, positive=True)
     w_color: float = opt(0.2, lo=0.0)
     frustum_selection: bool = opt(True)
-    lr_first_factor: float = opt(5.0, lo=0.0)
-    lr_factor: float = opt(1.0, lo=0.0)
+    lr_first_factor: float = opt(5.0, positive=True)
+    lr_factor: float = opt(1.0, positive=True)
     middle_iter_ratio: float = opt(0.4, lo=0.0, hi=1.0)
     fine_iter_ratio: float = opt(0.6, lo=0.0, hi=1.0)
     color_refine: bool = opt(True)
     refine_iters: int = opt(300, lo=0)
     refine_outer: int = opt(5, lo=1)
-    lr_middle: float = opt(0.1, lo=0.0, doc="middle grid lr in the middle stage")
-    lr_fine_stage: float = opt(0.005, lo=0.0, doc="middle+fine grid lr in fine/color stages")
-    lr_color: float = opt(0.005, lo=0.0, doc="color grid and color decoder lr")
+    lr_middle: float = opt(0.1, positive=True, doc="middle grid lr in the middle stage")
+    lr_fine_stage: float = opt(0.005, positive=True, doc="middle+fine grid lr in fine/color stages")
+    lr_color: float = opt(0.005, positive=True, doc="color grid and color decoder lr")
     w_occupancy: float = opt(0.0, lo=0.0, doc="weight of the soft occupancy BCE along rays "
                              "(losses.occupancy_loss; 0 = NICE-SLAM's loss)")
     occupancy_softness: float = opt(0.02, lo=1e-4, doc="tau (m) of its target sigmoid((z - D) / tau)")
@@ -224,7 +225,7 @@ class EventsConfig:
                                        doc="share of sparse rays drawn from pixels with events")
     event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
                                                        "null = mode's (faithful/paper: tracking.iters)")
-    event_only_lr: float | None = opt(None, lo=0.0, doc="null = mode's (faithful/paper: tracking.lr)")
+    event_only_lr: float | None = opt(None, positive=True, doc="null = mode's (faithful/paper: tracking.lr)")
     event_only_trans_lr_factor: float | None = opt(
         None, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
                           "constant-speed guess); null = mode's (faithful/paper: 1)")
