@@ -1,4 +1,6 @@
-"""User-facing errors. The CLI prints ``str(err)`` on one line and exits with code 2."""
+"""User-facing errors. The CLI prints ``str(err)`` on one line and exits with code 2 (as it does
+for an OS error on a named path). Exit codes of ``evennicer``: 0 success; 1 the work ran but did not
+succeed (``run``: tracking lost or failed; ``bench``: some job failed); 2 bad input."""
 
 
 class EvennicerError(Exception):

@@ -107,7 +107,9 @@ def prepare_scene(task: dict) -> dict:
 def run_job(task: dict) -> dict:
     """``evennicer run`` then ``evennicer eval`` into task['run_dir'].
 
-    A run that lost track still counts as done (its summary says ``lost``; eval reports F(n))."""
+    A run that lost track still counts as done (its summary says ``lost``; eval reports F(n)); a
+    ``failed`` one (bad input found mid-run, a tracker that never moved) is a failed job, and is
+    run afresh on the next call."""
     import json
 
     t0 = time.time()
@@ -116,9 +118,20 @@ def run_job(task: dict) -> dict:
     rd = Path(job["run_dir"])
     log = Path(task["log"])
     out = {"id": task["id"], "ok": False, "error": None, "seconds": 0.0}
-    if not (rd / "summary.json").is_file() or not (rd / "traj.npz").is_file():
+
+    def status_of() -> tuple[str | None, str | None]:
+        try:
+            s = json.loads((rd / "summary.json").read_text())
+            return s.get("status"), s.get("fail_reason")
+        except (OSError, ValueError):
+            return None, None
+
+    if (not (rd / "summary.json").is_file() or not (rd / "traj.npz").is_file()
+            or status_of()[0] == "failed"):
         args = [job["config"], "--out", str(rd), "--quiet"]
-        if any((rd / "ckpt").glob("ckpt_*.pt")):
+        if status_of()[0] == "failed":
+            args.append("--force")  # a failed attempt (e.g. a bad frame since fixed): afresh
+        elif any((rd / "ckpt").glob("ckpt_*.pt")):
             args.append("--resume")  # an interrupted earlier attempt: continue it
         elif rd.exists() and any(rd.iterdir()):
             args.append("--force")  # a failed earlier attempt without a checkpoint
@@ -129,6 +142,10 @@ def run_job(task: dict) -> dict:
         summary_ok = (rd / "summary.json").is_file()
         if rc != 0 and not summary_ok:
             out.update(error=f"run failed (exit {rc}): {msg}", seconds=time.time() - t0)
+            return out
+        st, why = status_of()
+        if st == "failed":
+            out.update(error=f"run failed (exit {rc}): {why or msg}", seconds=time.time() - t0)
             return out
     try:
         status = json.loads((rd / "summary.json").read_text()).get("status")

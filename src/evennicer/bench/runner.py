@@ -21,6 +21,31 @@ def job_done(job: Job) -> bool:
     return (Path(job.run_dir) / "metrics.json").is_file()
 
 
+def check_jobs(suite: Suite, jobs: list[Job]) -> list[dict]:
+    """What can be checked without running: each job's config with its overrides (a bad key or
+    value), and that a real scene's dataset folder exists. Returns [{id, error}]."""
+    from ..config import load_config
+    from ..errors import EvennicerError
+
+    real = {s.name for s in suite.scenes if s.synth is None}
+    seen: dict[tuple, str | None] = {}
+    bad = []
+    for j in jobs:
+        key = (j.config, tuple(j.overrides))
+        if key not in seen:
+            try:
+                load_config(j.config, j.overrides)
+                seen[key] = None
+            except EvennicerError as e:
+                seen[key] = str(e)
+        err = seen[key]
+        if err is None and j.scene in real and not Path(j.dataset_dir).is_dir():
+            err = f"{j.dataset_dir}: dataset folder is missing"
+        if err is not None:
+            bad.append({"id": j.id, "error": err})
+    return bad
+
+
 def _log_name(text: str) -> str:
     return text.replace("/", "__")
 
@@ -48,6 +73,7 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
         result["plan"] = [{"id": j.id, "done": job_done(j), "run_dir": j.run_dir,
                            "command": cmds["run"] + ["run", j.config, "--out", j.run_dir]
                            + [a for o in j.overrides for a in ("--set", o)]} for j in all_jobs]
+        result["invalid"] = check_jobs(suite, [j for j in all_jobs if not job_done(j)])
         return result
     bench_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(bench_dir / "suite.yaml", dump_suite(suite))

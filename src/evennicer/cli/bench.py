@@ -35,6 +35,9 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs: expected an integer >= 1, got {args.jobs}")
     suite = load_suite(args.suite)
     out = Path(args.out) if args.out else Path("bench") / suite.name
+    from ..runs import check_output_path
+
+    check_output_path(out, folder=True)
     quiet = args.quiet or args.json
 
     def say(s: str) -> None:
@@ -47,6 +50,11 @@ def main(args: argparse.Namespace) -> int:
         lines = [f"{suite.name}: {res['jobs']} jobs, {len(res['skipped'])} done, {len(res['todo'])} to run"]
         lines += [f"  [{'x' if p['done'] else ' '}] {p['id']}: {' '.join(p['command'])}" for p in res["plan"]]
         emit(args, res, "\n".join(lines))
+        bad = res.get("invalid", [])
+        if bad:  # the jobs that would fail at their start: bad input, as `run` would say
+            print(f"evennicer bench: error: {len(bad)} of {len(res['todo'])} jobs to run will fail: "
+                  f"{bad[0]['id']}: {bad[0]['error']}", file=sys.stderr)
+            return 2
         return 0
     text = [f"{suite.name}: {res['jobs']} jobs: {len(res['done'])} run, {len(res['skipped'])} skipped "
             f"(already finished), {len(res['failed'])} failed; {res['seconds']:.0f} s",

@@ -140,6 +140,11 @@ def main(args) -> int:
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder is missing")
     out = Path(args.out) if args.out else root / "events"
+    from ..runs import check_output_path
+
+    check_output_path(out, folder=True)
+    if args.png:
+        check_output_path(out / "png", folder=True)
     names = ["event_images.h5", "preview.png"] + (["events.h5"] if args.mode == "stream" else [])
     existing = [n for n in names if (out / n).exists()] + (["png/"] if args.png and (out / "png").exists()
                                                             else [])

@@ -69,6 +69,13 @@ def main(argv: list[str] | None = None) -> int:
     except EvennicerError as e:
         print(f"evennicer {argv[0]}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # an output (or input) path the system refuses: one line, no traceback
+        if getattr(e, "filename", None) is None:
+            raise
+        from ..runs import os_error_message
+
+        print(f"evennicer {argv[0]}: error: {os_error_message(e.filename, e)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("evennicer: interrupted", file=sys.stderr)
         return 130

@@ -59,9 +59,11 @@ def main(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
+    from ..runs import check_output_path
     from ..slam.pretrain import PretrainOptions, options_dict, pretrain, save_weights
 
     cfg = load(args)
+    check_output_path(args.out, folder=False)  # before the training, not after it
     if args.threads:
         torch.set_num_threads(args.threads)
     try:

@@ -6,16 +6,17 @@ in DIR and gives the same trajectory as an uninterrupted run (same machine, same
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 from .common import add_config_args, add_output_args, emit, load
 
-RUN_FILES = ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "summary.json",
-             "mesh.ply", "metrics.json", "report.md")  # what a run and its `evennicer eval` write
+EXIT_CODES = ("exit codes: 0 completed; 1 tracking lost or failed (summary.json's status and "
+              "fail_reason say why); 2 bad input (config, dataset, events, output path: one line "
+              "on stderr, nothing left behind that blocks the corrected rerun)")
 
 
 def configure(p):
+    p.epilog = EXIT_CODES
     add_config_args(p, config_positional=True)
     p.add_argument("--out", default=None, help="run directory (default: output.dir of the config)")
     p.add_argument("--force", action="store_true", help="overwrite an existing run directory")
@@ -32,9 +33,10 @@ def main(args) -> int:
     import dataclasses
 
     from ..data import open_dataset
+    from ..data.validate import validate_dataset
     from ..device import select_device
     from ..errors import RunError
-    from ..runs import RunDir
+    from ..runs import RunDir, check_output_path
     from ..slam.system import run_slam
 
     if args.force and args.resume:
@@ -44,29 +46,38 @@ def main(args) -> int:
     cfg = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, dir=str(out)))
     if args.device:
         cfg = dataclasses.replace(cfg, device=args.device)
+    # everything is checked before the run directory is made: a failed start leaves nothing
+    check_output_path(out, folder=True)
+    if args.viz_save:
+        check_output_path(args.viz_save, folder=False)
+    device = select_device(cfg.device)
+    dataset = open_dataset(cfg.camera, cfg.data)
+    notes = validate_dataset(dataset)
+    if cfg.events.enabled:
+        from ..events.io import attach_events, check_event_source
+
+        attach_events(dataset, cfg.data.events_path)
+        notes += check_event_source(dataset)
+    dataset.notes = notes
     viewer = None
     if args.viz or args.viz_save:  # before any work: the install hint, a viewer that cannot start
         from ..eval.viewer import LiveViewer, Sink
 
         viewer = LiveViewer(Sink(save=args.viz_save), out.name)
-    if args.force and out.is_dir():
-        for name in RUN_FILES:
-            (out / name).unlink(missing_ok=True)
-        shutil.rmtree(out / "ckpt", ignore_errors=True)
-        shutil.rmtree(out / "plots", ignore_errors=True)
     run_dir = RunDir.create(out, force=args.force, resume=args.resume)
-    device = select_device(cfg.device)
-    dataset = open_dataset(cfg.camera, cfg.data)
-    if cfg.events.enabled:
-        from ..events.io import attach_events
-
-        attach_events(dataset, cfg.data.events_path)
-    summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
-                       progress=cfg.output.progress and not args.quiet,
-                       on_frame=viewer.on_frame if viewer is not None else None)
+    try:
+        summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
+                           progress=cfg.output.progress and not args.quiet,
+                           on_frame=viewer.on_frame if viewer is not None else None)
+    except BaseException:
+        if not run_dir.started:  # failed before its first file: leave nothing behind
+            run_dir.discard()
+        raise
     if viewer is not None:
         viewer.finish(out, summary)
     text = (f"{summary['status']}: {summary['frames_processed']}/{summary['frames_total']} frames, "
             f"{summary['seconds']:.1f} s ({summary['seconds_per_frame']:.2f} s/frame) -> {out}")
+    if summary.get("fail_reason"):
+        text += f"\n{summary['status']}: {summary['fail_reason']}"
     emit(args, summary, text)
-    return 0
+    return 0 if summary["status"] == "completed" else 1

@@ -65,6 +65,10 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--epochs: expected a positive number, got {args.epochs}")
     if args.crop is not None and args.crop < 16:
         raise ConfigError(f"--crop: expected at least 16 pixels, got {args.crop}")
+    from ..runs import check_output_path
+
+    check_output_path(args.out, folder=False)  # before any training, not after it
+    check_output_path(str(args.out) + ".ckpt", folder=False)
     if args.threads:
         torch.set_num_threads(args.threads)
     dev = select_device(args.device)

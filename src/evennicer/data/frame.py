@@ -69,6 +69,7 @@ class Dataset:
         self.poses: np.ndarray | None = None  # (N, 4, 4) GT c2w or None
         self.frame_ids: np.ndarray | None = None  # (N,) positions in the raw frame list
         self.event_source: Callable[[int], np.ndarray | None] | None = None
+        self.notes: list[str] = []  # what the reader changed or noticed (logged by a run)
 
     def __len__(self) -> int:
         return len(self.timestamps)

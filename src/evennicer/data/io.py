@@ -42,14 +42,60 @@ def write_depth_png(path: str | Path, depth: np.ndarray, scale: float) -> None:
         raise DataError(f"{path}: cannot write depth PNG")
 
 
-def _check_pose(path: str, line: int, T: np.ndarray) -> None:
+RIGID_TOL = 1e-2    # max |R^T R - I| re-orthonormalised; beyond it a pose is not rigid
+RIGID_QUIET = 1e-6  # below this a rotation is used as read (text rounding)
+
+
+def orthonormality_error(R: np.ndarray) -> float:
+    R = np.asarray(R, dtype=np.float64)
+    return float(np.abs(R.T @ R - np.eye(3)).max())
+
+
+def orthonormalize(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest to ``R`` (SVD; Frobenius norm)."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    if np.linalg.det(U @ Vt) < 0:
+        U[:, -1] *= -1
+    return U @ Vt
+
+
+def _check_pose(path: str, line: int, T: np.ndarray) -> float:
+    """Check a 4x4 camera-to-world read from ``path``:``line`` in place: finite, last row 0 0 0 1,
+    a rotation block orthonormal to RIGID_TOL with det > 0. A rotation off by more than
+    RIGID_QUIET (real recordings' pose files: ~1e-4) is replaced by the nearest rotation.
+    Returns its orthonormality error before the fix (0 when not fixed)."""
     if not np.all(np.isfinite(T)):
         raise DataError(f"{path}:{line}: pose contains NaN or inf")
+    if np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-6:
+        raise DataError(f"{path}:{line}: last row of the pose is {' '.join(f'{v:g}' for v in T[3])}, "
+                        "expected 0 0 0 1 (a rigid 4x4 camera-to-world)")
+    err = orthonormality_error(T[:3, :3])
+    det = float(np.linalg.det(T[:3, :3]))
+    if err > RIGID_TOL or det <= 0:
+        raise DataError(f"{path}:{line}: pose is not rigid (rotation block off orthonormal by "
+                        f"{err:.2g}, det {det:.3g}); expected a rotation and a translation")
+    if err > RIGID_QUIET:
+        T[:3, :3] = orthonormalize(T[:3, :3])
+        return err
+    return 0.0
 
 
-def read_replica_traj(path: str | Path, n: int | None = None) -> np.ndarray:
-    """Replica/NICE-SLAM ``traj.txt``: one row-major 4x4 c2w per line -> (N, 4, 4) float64."""
+def rigidity_note(path: str, errs: list[float]) -> str | None:
+    """The log line for poses re-orthonormalised while read, or None."""
+    fixed = [e for e in errs if e > 0]
+    if not fixed:
+        return None
+    return (f"{path}: {len(fixed)} of {len(errs)} rotations re-orthonormalised when read "
+            f"(largest |R^T R - I| {max(fixed):.2g})")
+
+
+def read_replica_traj(path: str | Path, n: int | None = None,
+                      notes: list[str] | None = None) -> np.ndarray:
+    """Replica/NICE-SLAM ``traj.txt``: one row-major 4x4 c2w per line -> (N, 4, 4) float64.
+    Poses are checked as rigid (:func:`_check_pose`); ``notes`` gets a line when some were
+    re-orthonormalised."""
     path = str(path)
+    errs: list[float] = []
     if not os.path.isfile(path):
         raise DataError(f"{path}: pose file is missing")
     poses = []
@@ -64,8 +110,11 @@ def read_replica_traj(path: str | Path, n: int | None = None) -> np.ndarray:
                 T = np.array([float(p) for p in parts], dtype=np.float64).reshape(4, 4)
             except ValueError:
                 raise DataError(f"{path}:{ln}: expected 16 numbers, got {line.strip()[:60]!r}") from None
-            _check_pose(path, ln, T)
+            errs.append(_check_pose(path, ln, T))
             poses.append(T)
+    note = rigidity_note(path, errs)
+    if note and notes is not None:
+        notes.append(note)
     if n is not None and len(poses) < n:
         raise DataError(f"{path}: has {len(poses)} poses, expected at least {n} (one per frame)")
     if n is not None:

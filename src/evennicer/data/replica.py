@@ -28,7 +28,10 @@ def camera_from_config(cfg: CameraConfig) -> PinholeCamera:
     return PinholeCamera(cfg.height, cfg.width, cfg.fx, cfg.fy, cfg.cx, cfg.cy, tuple(cfg.distortion))
 
 
-def _frame_indices(n_total: int, data: DataConfig) -> np.ndarray:
+def _frame_indices(n_total: int, data: DataConfig, where: str | Path = "") -> np.ndarray:
+    if n_total and data.start >= n_total:
+        raise DataError(f"{where or data.path}: data.start={data.start} is past the last frame "
+                        f"(the sequence has {n_total} frames, 0..{n_total - 1})")
     idx = np.arange(data.start, n_total, data.stride)
     if data.num_frames is not None:
         idx = idx[: data.num_frames]
@@ -53,18 +56,22 @@ class ReplicaDataset(Dataset):
         self._ext = "jpg" if (res / "frame000000.jpg").exists() or list(res.glob("frame*.jpg")) else "png"
         super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize,
                          cam_cfg.depth_max)
-        all_poses = read_replica_traj(root / "traj.txt", n_files)
-        self.frame_ids = _frame_indices(n_files, data)
+        all_poses = read_replica_traj(root / "traj.txt", n_files, notes=self.notes)
+        self.frame_ids = _frame_indices(n_files, data, root)
         self.poses = all_poses[self.frame_ids]
         self.timestamps = self._timestamps(n_files)[self.frame_ids]
 
     def _timestamps(self, n: int) -> np.ndarray:
         return np.arange(n, dtype=np.float64) / REPLICA_FPS
 
-    def _load(self, i: int):
+    def frame_files(self, i: int) -> tuple[Path, Path]:
+        """(colour image, depth PNG) of frame i."""
         k = int(self.frame_ids[i])
-        cpath = self.root / "results" / f"frame{k:06d}.{self._ext}"
-        dpath = self.root / "results" / f"depth{k:06d}.png"
+        return (self.root / "results" / f"frame{k:06d}.{self._ext}",
+                self.root / "results" / f"depth{k:06d}.png")
+
+    def _load(self, i: int):
+        cpath, dpath = self.frame_files(i)
         rgb = read_rgb(cpath)
         depth = read_depth_png(dpath, self.depth_scale)
         check_sizes(str(cpath), rgb, depth)

@@ -60,7 +60,7 @@ class TUMDataset(Dataset):
         if not keep:
             raise DataError(f"{root}: no RGB frame has a depth (and ground-truth) timestamp within "
                             f"{data.tum_max_dt} s")
-        keep = [keep[k] for k in _frame_indices(len(keep), data)]
+        keep = [keep[k] for k in _frame_indices(len(keep), data, root)]
         self.rgb_files = [root / rgb[i][1] for i in keep]
         self.depth_files = [root / depth[dmatch[i]][1] for i in keep]
         super().__init__(camera_from_config(cam_cfg), cam_cfg.crop_edge, cam_cfg.resize,
@@ -68,6 +68,10 @@ class TUMDataset(Dataset):
         self.timestamps = rgb_t[keep]
         self.frame_ids = np.asarray(keep, dtype=np.int64)  # rows of rgb.txt
         self.poses = None if gt_T is None else gt_T[[gmatch[i] for i in keep]]
+
+    def frame_files(self, i: int) -> tuple[Path, Path]:
+        """(colour image, depth PNG) of frame i."""
+        return self.rgb_files[i], self.depth_files[i]
 
     def _load(self, i: int):
         rgb = read_rgb(self.rgb_files[i])

@@ -8,8 +8,9 @@ HDF5 (``events/{x,y,t,p}`` with t in microseconds relative to ``t_offset``, ``ms
 integer ``t`` is microseconds. Polarities 0/1 or -1/+1 become int8 -1/+1.
 
 Bad input raises a one-line :class:`DataError` naming the file: an empty file, negative or
-non-finite timestamps, timestamps that decrease (``sort=True`` sorts them, stably), coordinates
-outside the sensor when its size is known (``clip=True`` drops those events), negative or
+non-finite timestamps, timestamps that decrease (``sort=True`` sorts them, stably, for callers of
+:func:`read_events`), coordinates outside the sensor when its size is known (``clip=True`` drops
+those events), negative or
 non-integer coordinates, polarities other than 0/1/-1, a truncated or foreign HDF5.
 
 Stored event images (``events/event_images.h5``): dataset ``counts`` (N, 2, H, W) int32 (entry i =
@@ -198,8 +199,8 @@ def _validated(p: Path, x, y, t, pol, height, width, sort: bool, clip: bool) -> 
             if not clip:
                 k = int(np.argmax(out))
                 raise DataError(f"{p}: event {k} at (x={xi[k]}, y={yi[k]}) lies outside the "
-                                f"{width}x{height} sensor ({int(out.sum())} such events; "
-                                "clip=True drops them)")
+                                f"{width}x{height} sensor ({int(out.sum())} such events; is "
+                                "camera.width/height the event sensor's size?)")
             keep = ~out
             xi, yi, t, pv = xi[keep], yi[keep], t[keep], pv[keep]
             if len(t) == 0:
@@ -211,7 +212,7 @@ def _validated(p: Path, x, y, t, pol, height, width, sort: bool, clip: bool) -> 
         if not sort:
             k = int(np.argmax(d < 0)) + 1
             raise DataError(f"{p}: timestamps decrease at event {k} ({t[k]:.9g} s after {t[k - 1]:.9g} s); "
-                            "sort=True sorts them")
+                            "expected events sorted by time (sort the file by its t column)")
         order = np.argsort(t, kind="stable")
         xi, yi, t, pv = xi[order], yi[order], t[order], pv[order]
     return Events(xi, yi, t, np.where(pv > 0, 1, -1), height, width)
@@ -510,11 +511,18 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     ``evennicer events`` simulated on the prepared frames (``frame_grid = "prepared"`` in the
     file) are used as they are."""
     root = getattr(dataset, "root", None)
+    default = path is None
     if path is None:
         if root is None:
             raise DataError("attach_events: dataset has no root folder; pass the event path")
         path = Path(root) / "events" / "event_images.h5"
     path = Path(path)
+    if not path.exists():
+        if default:
+            raise DataError(f"{path}: no event images; simulate them with `evennicer events {root}` "
+                            "(or set data.events_path to a recording's events)")
+        raise DataError(f"{path}: data.events_path does not exist (expected an event_images.h5, a "
+                        "folder of event PNGs or a raw event file)")
     raw = dataset.raw_camera
     raw_hw = (int(raw.height), int(raw.width))
     out_hw = (int(dataset.camera.height), int(dataset.camera.width))
@@ -552,6 +560,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     else:
         ev = read_events(path, height=raw_hw[0], width=raw_hw[1])
         raw_source = "raw"
+        dataset.event_info = {"path": path, "kind": "raw", "t": ev.t}
 
     def prepare(c: np.ndarray) -> np.ndarray:
         if c.shape[-2:] != src_hw:
@@ -570,7 +579,46 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
         return prepare(c)
 
     dataset.event_source = source
+    if raw_source != "raw":
+        dataset.event_info = {"path": path, "kind": raw_source}
     return dataset
+
+
+def check_event_source(dataset: Any, sample: int = 8) -> list[str]:
+    """Before a run: the events attached by :func:`attach_events` cover the frames' time span
+    (raw recordings: at least 90 % of it) and are not far too few (on average at least
+    max(1, 1e-4 x pixels) events per frame interval; stored images: over a sample of frames).
+    Raises DataError naming the event file; returns lines worth logging."""
+    info = getattr(dataset, "event_info", None)
+    n = len(dataset)
+    if info is None or n < 2:
+        return []
+    path = info["path"]
+    ts = np.asarray(dataset.timestamps, dtype=np.float64)
+    raw = dataset.raw_camera
+    need = max(1.0, 1e-4 * raw.height * raw.width)
+    if info["kind"] == "raw":
+        t = info["t"]
+        t0, t1 = float(ts[0]), float(ts[-1])
+        e0, e1 = (float(t[0]), float(t[-1])) if len(t) else (np.nan, np.nan)
+        span = t1 - t0
+        cover = (min(e1, t1) - max(e0, t0)) / span if span > 0 else 1.0
+        if not cover >= 0.9:
+            raise DataError(f"{path}: events span {e0:.6f}-{e1:.6f} s, the frames {t0:.6f}-{t1:.6f} s "
+                            f"({max(cover, 0.0):.0%} covered); expected events over the frames' time "
+                            "span (the same clock, in seconds)")
+        inside = int(np.searchsorted(t, t1, side="right") - np.searchsorted(t, t0, side="right"))
+        per = inside / (n - 1)
+        what = "events per frame interval"
+    else:
+        ids = sorted({int(round(k)) for k in np.linspace(1, n - 1, min(sample, n - 1))})
+        per = float(np.mean([np.abs(dataset.event_source(i)).sum() for i in ids]))
+        what = f"events per frame on {len(ids)} frames checked"
+    if per < need:
+        raise DataError(f"{path}: {per:.3g} {what}, expected at least {need:.3g} (far too few "
+                        "events for these frames; the wrong recording, or a wrong contrast "
+                        "threshold?)")
+    return [f"events checked: {path} ({per:.3g} {what})"]
 
 
 def _frame_ids(dataset) -> np.ndarray:

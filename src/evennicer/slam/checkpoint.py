@@ -47,11 +47,25 @@ def list_checkpoints(folder: str | Path) -> list[Path]:
 
 
 def load_latest(folder: str | Path) -> dict[str, Any]:
-    """The newest checkpoint's state. Raises RunError when there is none or it is unreadable."""
+    """The newest readable checkpoint's state (:func:`load_latest_valid`). Raises RunError when
+    there is none or none is readable."""
+    return load_latest_valid(folder)[0]
+
+
+def load_latest_valid(folder: str | Path) -> tuple[dict[str, Any], Path, list[str]]:
+    """(state, path, skipped): the newest checkpoint that reads; ``skipped`` says why each newer
+    one was passed over (a corrupt file). Raises RunError when none reads."""
     ckpts = list_checkpoints(folder)
     if not ckpts:
         raise RunError(f"{folder}: no checkpoint to resume from (expected ckpt_NNNNNN.pt)")
-    return load_checkpoint(ckpts[-1])
+    skipped: list[str] = []
+    for path in reversed(ckpts):
+        try:
+            return load_checkpoint(path), path, skipped
+        except RunError as e:
+            skipped.append(str(e))
+    raise RunError(skipped[0] + (f" (and {len(skipped) - 1} older checkpoints unreadable)"
+                                 if len(skipped) > 1 else ""))
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

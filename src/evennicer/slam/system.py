@@ -57,10 +57,10 @@ import torch
 from ..config import Config
 from ..config.loader import dump_yaml
 from ..data import SparseRGBD
-from ..errors import ConfigError
+from ..errors import ConfigError, EvennicerError
 from ..geometry import const_speed_guess
 from ..runs import RunDir, atomic_path
-from .checkpoint import load_latest, save_checkpoint
+from .checkpoint import save_checkpoint
 from .keyframes import Keyframe, keyframe_due
 from .mapper import Mapper, init_online_geometry
 from .tracker import LostDetector, ReferenceFrame, Tracker
@@ -132,6 +132,62 @@ def format_bound(b: np.ndarray) -> str:
     return "[" + ", ".join(f"[{lo:.2f}, {hi:.2f}]" for lo, hi in np.asarray(b).reshape(3, 2)) + "]"
 
 
+STUCK_MIN_FRAMES = 3
+CHECKPOINT_KEYS = ("config", "model", "run", "keyframes", "tracker", "mapper", "lost")
+# config keys a --resume may change (they do not change what is computed)
+RESUME_MAY_CHANGE = ("output.", "eval.", "device", "data.events_path")
+
+
+def _flatten(d, prefix: str = "") -> dict:
+    out = {}
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(old_yaml: str | None, new_yaml: str) -> list[str]:
+    """Dotted keys whose value differs between a checkpoint's config and this run's, outside
+    :data:`RESUME_MAY_CHANGE` (``old_yaml`` None: a checkpoint without its config: no check)."""
+    import yaml
+
+    if old_yaml is None:
+        return []
+    try:
+        old = _flatten(yaml.safe_load(old_yaml))
+    except yaml.YAMLError:
+        return ["config (unreadable in the checkpoint)"]
+    new = _flatten(yaml.safe_load(new_yaml))
+    keys = sorted(set(old) | set(new))
+    return [k for k in keys if old.get(k) != new.get(k)
+            and not any(k == p or (p.endswith(".") and k.startswith(p)) for p in RESUME_MAY_CHANGE)]
+
+
+def dataset_fingerprint(ds) -> dict:
+    """What identifies a dataset for --resume: its frame count, timestamps and poses (hashed)."""
+    import hashlib
+
+    ts = np.ascontiguousarray(np.asarray(ds.timestamps, dtype=np.float64))
+    fp = {"frames": int(len(ts)), "timestamps": hashlib.sha1(ts.tobytes()).hexdigest()[:16]}
+    poses = getattr(ds, "poses", None)
+    if poses is not None:
+        arr = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).round(6))
+        fp["poses"] = hashlib.sha1(arr.tobytes()).hexdigest()[:16]
+    return fp
+
+
+def _motion(poses: list[np.ndarray]) -> tuple[float, float]:
+    """(largest translation in m, largest rotation in degrees) of ``poses`` from the first."""
+    P = np.asarray(poses, dtype=np.float64)
+    trans = float(np.linalg.norm(P[:, :3, 3] - P[0, :3, 3], axis=1).max())
+    R0 = P[0, :3, :3]
+    cos = (np.einsum("nij,ij->n", P[:, :3, :3], R0) - 1.0) / 2.0  # trace(R0^T R) = sum R0*R
+    rot = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
+    return trans, rot
+
+
 FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays")
 
 
@@ -170,6 +226,8 @@ class RunState:
     seconds: float = 0.0
     refined: bool = False
     records: list[dict] = field(default_factory=list)  # frames.csv rows
+    tracked: int = 0                               # frames tracked with iterations > 0
+    moved: int = 0                                 # ... whose pose left the initial guess
 
 
 class SLAM:
@@ -214,6 +272,7 @@ class SLAM:
             "mapper": self.mapper.state_dict(),
             "lost": self.lost.state_dict(),
             "terms": [t.state_dict() if hasattr(t, "state_dict") else None for t in self.terms],
+            "dataset": dataset_fingerprint(self.base),
         }
 
     def load_state_dict(self, ck: dict) -> None:
@@ -240,12 +299,36 @@ class SLAM:
                          f"(frame {self.state.frame_ids[-1] if self.state.frame_ids else -1})")
 
     def resume(self) -> None:
+        """Continue from the newest readable checkpoint (an unreadable newer one is skipped, with
+        a line in log.txt). Refuses (RunError, one line) a checkpoint of another config (keys
+        outside :data:`RESUME_MAY_CHANGE`) or another dataset, or one that does not fit."""
+        from ..errors import RunError
+        from .checkpoint import load_latest_valid
+
         assert self.run_dir is not None
-        ck = load_latest(self.run_dir.path("ckpt"))
-        if ck.get("config") != dump_yaml(self.cfg):
-            self.run_dir.log("warning: resuming with a config that differs from the checkpoint's")
-        self.load_state_dict(ck)
-        self.run_dir.log(f"resume after {len(self.state.frame_ids)} frames")
+        ck, path, skipped = load_latest_valid(self.run_dir.path("ckpt"))
+        for why in skipped:
+            self.run_dir.log(f"resume: skipped an unreadable checkpoint: {why}")
+        if not isinstance(ck, dict) or not all(k in ck for k in CHECKPOINT_KEYS):
+            missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
+            raise RunError(f"{path}: not a run checkpoint (missing {', '.join(missing)})")
+        changed = config_changes(ck.get("config"), dump_yaml(self.cfg))
+        if changed:
+            raise RunError(f"{path}: --resume with a changed config ({', '.join(changed[:8])}"
+                           f"{', ...' if len(changed) > 8 else ''}); rerun with the checkpoint's "
+                           "config or start afresh with --force")
+        fp_old, fp_new = ck.get("dataset"), dataset_fingerprint(self.base)
+        if fp_old is not None and fp_old != fp_new:
+            diff = [k for k in fp_new if fp_old.get(k) != fp_new[k]]
+            raise RunError(f"{path}: --resume on another dataset ({', '.join(diff)} differ from the "
+                           "checkpoint's); start afresh with --force")
+        try:
+            self.load_state_dict(ck)
+        except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, IndexError) as e:
+            first = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
+            raise RunError(f"{path}: checkpoint does not fit this run ({type(e).__name__}: {first})"
+                           "; start afresh with --force") from None
+        self.run_dir.log(f"resume after {len(self.state.frame_ids)} frames from {path.name}")
 
     # ------------------------------------------------------------------ one frame
     def _term_attr(self, name: str, default):
@@ -324,7 +407,11 @@ class SLAM:
             res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
                                      iters=iters, lr=lr, trans_lr_factor=tf)
-            self.last_loss = res.loss
+            self.last_loss = res.loss if np.isfinite(res.loss) else res.extra_loss
+            if iters > 0 and res.iters > 0:
+                s.tracked += 1
+                if np.isfinite(res.c2w).all() and np.abs(np.asarray(res.c2w) - init).max() > 1e-7:
+                    s.moved += 1
             record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
                           event_loss=res.extra_loss, n_rays=res.n_rays)
             if self.run_dir is not None:
@@ -405,7 +492,8 @@ class SLAM:
                 s.seconds = time.perf_counter() - t0
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(loss=_short(self.last_loss), map=_short(self.mapper.last_loss))
+                    bar.set_postfix({k: _short(v) for k, v in (("loss", self.last_loss),
+                                    ("map", self.mapper.last_loss)) if np.isfinite(v)})
                 if self.on_frame is not None:
                     self.on_frame(self, t)
                 if not ok:
@@ -419,11 +507,37 @@ class SLAM:
             if bar is not None:
                 bar.close()
         if s.status == "running":
-            self.refine()
-            s.status = "completed"
+            reason = self.stuck_reason()
+            if reason is not None:
+                s.status = "failed"
+                s.failed_at = len(s.frame_ids)
+                s.fail_reason = reason
+                if self.run_dir is not None:
+                    self.run_dir.log(f"failed: {reason}")
+            else:
+                self.refine()
+                s.status = "completed"
         s.seconds = time.perf_counter() - t0
         self.checkpoint()
         return self.summary()
+
+    def stuck_reason(self) -> str | None:
+        """Why a run that went through every frame is not a success, or None: its tracker never
+        left the initial guess on any of >= STUCK_MIN_FRAMES frames tracked with iterations
+        while the ground truth moves (> 1 cm or 1 degree over the run): e.g. a learning rate
+        so large or small that no step ever lowered the loss."""
+        s = self.state
+        if s.tracked < STUCK_MIN_FRAMES or s.moved > 0:
+            return None
+        gts = [g for g in s.gt if g is not None]
+        if len(gts) < 2:
+            return None
+        trans, rot = _motion(gts)
+        if trans < 0.01 and rot < 1.0:
+            return None
+        return (f"the tracker never moved from its initial guess on any of the {s.tracked} frames "
+                f"it tracked, while the ground truth moves {trans * 100:.1f} cm / {rot:.1f} deg "
+                f"(no step lowered the loss: is tracking.lr={self.cfg.tracking.lr:g} sensible?)")
 
     # ------------------------------------------------------------------ outputs
     def summary(self) -> dict:
@@ -519,7 +633,9 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
                 extra_terms_factory=extra_terms_factory, on_frame=on_frame)
     if resume:
         slam.resume()
+        run_dir.started = True
     else:
+        run_dir.started = True
         how = ("estimated from frame 0's depth, grows with the map (log.txt, summary.json)"
                if slam.grows else "given")
         run_dir.write_text("config.yaml", dump_yaml(cfg) +
@@ -527,7 +643,23 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
         run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
                     f"{len(slam.schedule)} frames, device {device}, bound {format_bound(slam.bound)} "
                     f"({how})")
-    summary = slam.run(progress=progress, stop_after=stop_after)
+    for note in getattr(dataset, "notes", []):
+        run_dir.log(note)
+    try:
+        summary = slam.run(progress=progress, stop_after=stop_after)
+    except Exception as e:
+        # a bad frame found mid-sequence (or a bug): summary.json says why, log.txt ends with it
+        s = slam.state
+        s.status, s.failed_at = "failed", len(s.frame_ids)
+        t = slam.schedule[s.step] if s.step < len(slam.schedule) else None
+        s.fail_reason = (f"frame {t}: " if t is not None else "") + (
+            str(e) if isinstance(e, EvennicerError) else f"{type(e).__name__}: {e}")
+        try:
+            run_dir.log(f"failed after {s.failed_at} frames: {s.fail_reason}")
+            slam.write_outputs(mesh=False)
+        except Exception:  # noqa: BLE001 - the original error is the one to report
+            pass
+        raise
     if summary.get("status") == "stopped":
         return summary
     return slam.write_outputs()

@@ -1,0 +1,109 @@
+"""Checks of a dataset and its event source before a run starts, so that a bad frame 7 is an
+error before any work, not after 7 frames of it. Each problem is a one-line :class:`DataError`
+naming the file and what was expected.
+
+The check is fast on long sequences: every frame's colour and depth files must exist and their
+headers (size, bit depth) must match the camera; a sample of :data:`SAMPLE` frames spread over
+the sequence (the first and last included) is decoded in full (a truncated JPEG is an error) and
+their depths must lie in a plausible range for ``camera.png_depth_scale``. A frame outside the
+sample with a broken body is still reported when the run reads it (the run then ends as
+``failed`` with the reason in ``summary.json``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+
+SAMPLE = 8
+DEPTH_RANGE = (0.05, 50.0)  # metres: a plausible median of the valid depths of a frame
+DEPTH_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I", "F")
+
+
+def sample_indices(n: int, k: int = SAMPLE) -> list[int]:
+    if n <= 0:
+        return []
+    return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))})
+
+
+def _open_header(path: Path, what: str):
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise DataError(f"{path}: {what} file is missing")
+    try:
+        with Image.open(path) as im:
+            return im.size, im.mode
+    except (UnidentifiedImageError, OSError) as e:
+        raise DataError(f"{path}: cannot decode {what} ({e}); expected a "
+                        f"{'16-bit PNG' if what == 'depth' else 'JPEG or PNG'}") from None
+
+
+def _decode_fully(path: Path, what: str) -> None:
+    from PIL import Image, ImageFile
+
+    old = ImageFile.LOAD_TRUNCATED_IMAGES
+    ImageFile.LOAD_TRUNCATED_IMAGES = False
+    try:
+        with Image.open(path) as im:
+            im.load()
+    except OSError as e:
+        raise DataError(f"{path}: {what} is truncated or corrupt ({e})") from None
+    finally:
+        ImageFile.LOAD_TRUNCATED_IMAGES = old
+
+
+def validate_dataset(ds) -> list[str]:
+    """Check ``ds`` (a reader with ``frame_files(i)``) before a run. Raises DataError; returns
+    the lines worth logging (what was checked, what the reader changed)."""
+    from .io import read_depth_png
+
+    notes = list(getattr(ds, "notes", []))
+    n = len(ds)
+    if n == 0:
+        raise DataError(f"{getattr(ds, 'root', 'dataset')}: no frames to process (check data.start, "
+                        "data.num_frames)")
+    files = getattr(ds, "frame_files", None)
+    if files is None:
+        return notes
+    cam = ds.raw_camera
+    want = (int(cam.width), int(cam.height))
+    for i in range(n):
+        cpath, dpath = (Path(p) for p in files(i))
+        size, _ = _open_header(cpath, "image")
+        if size != want:
+            raise DataError(f"{cpath}: image is {size[0]}x{size[1]}, the camera config says "
+                            f"{want[0]}x{want[1]} (camera.width, camera.height)")
+        dsize, mode = _open_header(dpath, "depth")
+        if mode not in DEPTH_MODES:
+            bits = "8-bit" if mode in ("L", "P", "1", "LA") else f"mode {mode}"
+            raise DataError(f"{dpath}: depth PNG is {bits}, expected a single-channel 16-bit PNG "
+                            "(value = metres x camera.png_depth_scale)")
+        if dsize != size:
+            raise DataError(f"{dpath}: depth is {dsize[0]}x{dsize[1]} but its image {cpath.name} is "
+                            f"{size[0]}x{size[1]}; expected the same size")
+    scale = float(getattr(ds, "depth_scale", 1.0))
+    meds = []
+    for i in sample_indices(n):
+        cpath, dpath = (Path(p) for p in files(i))
+        _decode_fully(cpath, "image")
+        _decode_fully(dpath, "depth")
+        d = read_depth_png(dpath, scale)
+        valid = d[d > 0]
+        if valid.size:
+            meds.append((float(np.median(valid)), dpath))
+    if not meds:
+        raise DataError(f"{Path(files(0)[1]).parent}: no valid depth (all zero) in the "
+                        f"{len(sample_indices(n))} frames checked")
+    lo, hi = DEPTH_RANGE
+    for med, dpath in meds:
+        if not lo <= med <= hi:
+            raise DataError(f"{dpath}: median depth {med:.3g} m at camera.png_depth_scale={scale:g}, "
+                            f"expected {lo:g}-{hi:g} m (is camera.png_depth_scale right? Replica "
+                            "6553.5, TUM 5000)")
+    notes.append(f"dataset checked: {n} frames' files and headers, {len(sample_indices(n))} frames "
+                 "decoded in full")
+    return notes
