@@ -23,7 +23,8 @@ DEPTH_RANGE = (0.05, 50.0)  # metres: a plausible median of the valid depths of 
 DEPTH_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I", "F")
 
 
-def sample_indices(n: int, k: int = SAMPLE) -> list[int]:
+def sample_indices(n: int, k: int | None = None) -> list[int]:
+    k = SAMPLE if k is None else k
     if n <= 0:
         return []
     return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))})

@@ -133,6 +133,7 @@ def format_bound(b: np.ndarray) -> str:
 
 
 STUCK_MIN_FRAMES = 3
+MOVED_TOL = 1e-5  # a pose entry changed by more than this (float32 round trips: ~1e-7) moved
 CHECKPOINT_KEYS = ("config", "model", "run", "keyframes", "tracker", "mapper", "lost")
 # config keys a --resume may change (they do not change what is computed)
 RESUME_MAY_CHANGE = ("output.", "eval.", "device", "data.events_path")
@@ -176,6 +177,33 @@ def dataset_fingerprint(ds) -> dict:
         arr = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).round(6))
         fp["poses"] = hashlib.sha1(arr.tobytes()).hexdigest()[:16]
     return fp
+
+
+def resume_checkpoint(cfg: Config, dataset, run_dir: RunDir) -> tuple[dict, Path]:
+    """(state, path) of the newest readable checkpoint in ``run_dir`` (an unreadable newer one
+    is skipped, with a line in log.txt). Refuses (RunError, one line) a file that is not a run
+    checkpoint, one of another config (keys outside :data:`RESUME_MAY_CHANGE`, listed) or of
+    another dataset. Checked before the SLAM is built, so a structural change is this error."""
+    from ..errors import RunError
+    from .checkpoint import load_latest_valid
+
+    ck, path, skipped = load_latest_valid(run_dir.path("ckpt"))
+    for why in skipped:
+        run_dir.log(f"resume: skipped an unreadable checkpoint: {why}")
+    if not isinstance(ck, dict) or not all(k in ck for k in CHECKPOINT_KEYS):
+        missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
+        raise RunError(f"{path}: not a run checkpoint (missing {', '.join(missing)})")
+    changed = config_changes(ck.get("config"), dump_yaml(cfg))
+    if changed:
+        raise RunError(f"{path}: --resume with a changed config ({', '.join(changed[:8])}"
+                       f"{', ...' if len(changed) > 8 else ''}); rerun with the checkpoint's "
+                       "config or start afresh with --force")
+    fp_old, fp_new = ck.get("dataset"), dataset_fingerprint(dataset)
+    if fp_old is not None and fp_old != fp_new:
+        diff = [k for k in fp_new if fp_old.get(k) != fp_new[k]]
+        raise RunError(f"{path}: --resume on another dataset ({', '.join(diff)} differ from the "
+                       "checkpoint's); start afresh with --force")
+    return ck, path
 
 
 def _motion(poses: list[np.ndarray]) -> tuple[float, float]:
@@ -298,30 +326,13 @@ class SLAM:
         self.run_dir.log(f"checkpoint after {len(self.state.frame_ids)} frames "
                          f"(frame {self.state.frame_ids[-1] if self.state.frame_ids else -1})")
 
-    def resume(self) -> None:
-        """Continue from the newest readable checkpoint (an unreadable newer one is skipped, with
-        a line in log.txt). Refuses (RunError, one line) a checkpoint of another config (keys
-        outside :data:`RESUME_MAY_CHANGE`) or another dataset, or one that does not fit."""
+    def resume(self, found: tuple | None = None) -> None:
+        """Continue from the newest readable checkpoint (``found``: :func:`resume_checkpoint`'s
+        answer, when already checked)."""
         from ..errors import RunError
-        from .checkpoint import load_latest_valid
 
         assert self.run_dir is not None
-        ck, path, skipped = load_latest_valid(self.run_dir.path("ckpt"))
-        for why in skipped:
-            self.run_dir.log(f"resume: skipped an unreadable checkpoint: {why}")
-        if not isinstance(ck, dict) or not all(k in ck for k in CHECKPOINT_KEYS):
-            missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
-            raise RunError(f"{path}: not a run checkpoint (missing {', '.join(missing)})")
-        changed = config_changes(ck.get("config"), dump_yaml(self.cfg))
-        if changed:
-            raise RunError(f"{path}: --resume with a changed config ({', '.join(changed[:8])}"
-                           f"{', ...' if len(changed) > 8 else ''}); rerun with the checkpoint's "
-                           "config or start afresh with --force")
-        fp_old, fp_new = ck.get("dataset"), dataset_fingerprint(self.base)
-        if fp_old is not None and fp_old != fp_new:
-            diff = [k for k in fp_new if fp_old.get(k) != fp_new[k]]
-            raise RunError(f"{path}: --resume on another dataset ({', '.join(diff)} differ from the "
-                           "checkpoint's); start afresh with --force")
+        ck, path = found if found is not None else resume_checkpoint(self.cfg, self.base, self.run_dir)
         try:
             self.load_state_dict(ck)
         except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, IndexError) as e:
@@ -410,7 +421,7 @@ class SLAM:
             self.last_loss = res.loss if np.isfinite(res.loss) else res.extra_loss
             if iters > 0 and res.iters > 0:
                 s.tracked += 1
-                if np.isfinite(res.c2w).all() and np.abs(np.asarray(res.c2w) - init).max() > 1e-7:
+                if np.isfinite(res.c2w).all() and np.abs(np.asarray(res.c2w) - init).max() > MOVED_TOL:
                     s.moved += 1
             record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
                           event_loss=res.extra_loss, n_rays=res.n_rays)
@@ -629,10 +640,11 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
              extra_terms_factory: Callable | None = None, on_frame: Callable | None = None) -> dict:
     """Run (or resume) and write the run directory. Returns summary.json's content.
     ``on_frame(slam, t)``: called after every processed frame (and the one tracking is lost at)."""
+    found = resume_checkpoint(cfg, dataset, run_dir) if resume else None
     slam = SLAM(cfg, dataset, device, run_dir, strict_rgbd=strict_rgbd,
                 extra_terms_factory=extra_terms_factory, on_frame=on_frame)
     if resume:
-        slam.resume()
+        slam.resume(found)
         run_dir.started = True
     else:
         run_dir.started = True
