@@ -92,6 +92,13 @@ def load_run(run_dir: str | Path, overrides: list[str] | None = None) -> RunData
         raise DataError(f"{root}: estimated trajectory is empty or not (N,4,4), got {est.shape}")
     if gt is not None and gt.shape != est.shape:
         raise DataError(f"{root}/traj.npz: gt has shape {gt.shape}, est {est.shape}; expected the same")
+    if gt is not None:  # a run made before the readers re-orthonormalised (evo refuses ~1e-4)
+        from ..data.io import RIGID_QUIET, RIGID_TOL, orthonormality_error, orthonormalize
+
+        gt = gt.copy()
+        for T in gt:
+            if np.isfinite(T).all() and RIGID_QUIET < orthonormality_error(T[:3, :3]) <= RIGID_TOL:
+                T[:3, :3] = orthonormalize(T[:3, :3])
     return RunData(root, ts, est, gt, rgbd, fids, summary, cfg)
 
 
