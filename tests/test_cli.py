@@ -59,15 +59,16 @@ def test_happy_path_of_each_command(tmp_path):
     assert (scene / "events" / "event_images.h5").is_file()
 
     run = tmp_path / "run"
-    cli("run", "synthetic/evennicer", "--out", str(run), "--quiet", "--set", f"data.path={scene}",
+    r = cli("run", "synthetic/evennicer", "--out", str(run), "--quiet", "--set", f"data.path={scene}",
         "--set", "events.rgbd_every=3", "--set", "mapping.every_frame=3",
         *[a for kv in ("tracking.iters=2", "tracking.pixels=32", "mapping.iters=2", "mapping.iters_first=5",
                        "mapping.pixels=64", "mapping.refine_iters=2", "mapping.refine_outer=1",
                        "rendering.n_samples=8", "rendering.n_surface=4", "events.scale=0.25",
                        "output.mesh_resolution=0.15")
-          for a in ("--set", kv)])
+          for a in ("--set", kv)], check=False)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["frames_processed"] in (8, summary.get("failed_at"))
+    assert r.returncode == (0 if summary["status"] == "completed" else 1), r.stderr[-2000:]  # exit codes
     for name in ("config.yaml", "traj_est.txt", "traj.npz", "log.txt"):
         assert (run / name).is_file(), name
 

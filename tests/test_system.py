@@ -110,10 +110,11 @@ def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):
     args = ["run", "tum/fr1_rpy", "--out", str(out), "--quiet", "--set", f"data.path={tum_slice}"]
     for s in TINY + ["mapping.every_frame=4", "data.num_frames=5"]:
         args += ["--set", s]
-    assert cli_main(args) == 0
+    rc = cli_main(args)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames_total"] == 5 and summary["method"] == "nice" and summary["tau"] == 1
     assert summary["status"] in ("completed", "lost")
+    assert rc == (0 if summary["status"] == "completed" else 1)  # run's exit codes
     for name in ("config.yaml", "log.txt", "traj_est.txt", "traj_gt.txt", "traj.npz", "mesh.ply"):
         assert (out / name).is_file(), name
     lines = [ln for ln in (out / "traj_est.txt").read_text().splitlines() if not ln.startswith("#")]

@@ -191,9 +191,10 @@ def test_run_viz_save_streams_the_run_and_changes_nothing(tiny, tmp_path):
 
 def test_lost_run_has_a_marker_at_frame_n(tiny, tmp_path):
     run = tmp_path / "lost"
-    cli("run", "synthetic/tiny", "--out", str(run), "--quiet",
-        *_sets([f"data.path={tiny['scene']}", "data.num_frames=4", "tracking.lost_max_jump=0.0",
-                "output.mesh=false"]))
+    r = cli("run", "synthetic/tiny", "--out", str(run), "--quiet",
+            *_sets([f"data.path={tiny['scene']}", "data.num_frames=4", "tracking.lost_max_jump=0.0",
+                    "output.mesh=false"]), check=False)
+    assert r.returncode == 1  # lost tracking: exit 1
     assert '"lost"' in (run / "summary.json").read_text()
     rrd = tmp_path / "lost.rrd"
     r = cli("view", str(run), "--save", str(rrd))

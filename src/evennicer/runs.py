@@ -118,12 +118,12 @@ class RunDir:
         self._was_empty = False          # root existed and was empty
         self.started = False             # set once the run wrote its first file
 
-    @classmethod
-    def create(cls, root: str | Path, *, force: bool = False, resume: bool = False) -> RunDir:
+    @staticmethod
+    def check(root: str | Path, *, force: bool = False, resume: bool = False) -> None:
+        """The checks of :meth:`create`, creating nothing (a command runs them before its work)."""
         root = Path(root)
         check_output_path(root, folder=True)
-        existed = root.is_dir()
-        if existed and any(root.iterdir()) and not (force or resume):
+        if root.is_dir() and any(root.iterdir()) and not (force or resume):
             raise RunError(f"{root}: run directory exists and is not empty (use --force to overwrite "
                            "or --resume to continue)")
         if resume and not (root / "ckpt").is_dir():
@@ -136,6 +136,12 @@ class RunDir:
             q = root / name
             if (q.exists() or q.is_symlink()) and not q.is_dir():
                 raise RunError(f"{q}: is a file, expected the run's folder {name}/ (move it away)")
+
+    @classmethod
+    def create(cls, root: str | Path, *, force: bool = False, resume: bool = False) -> RunDir:
+        root = Path(root)
+        cls.check(root, force=force, resume=resume)
+        existed = root.is_dir()
         if force and existed:  # start afresh: nothing of an earlier run (or its eval) survives
             import shutil
 

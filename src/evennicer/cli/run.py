@@ -47,7 +47,7 @@ def main(args) -> int:
     if args.device:
         cfg = dataclasses.replace(cfg, device=args.device)
     # everything is checked before the run directory is made: a failed start leaves nothing
-    check_output_path(out, folder=True)
+    RunDir.check(out, force=args.force, resume=args.resume)
     if args.viz_save:
         check_output_path(args.viz_save, folder=False)
     device = select_device(cfg.device)
