@@ -353,3 +353,20 @@ def test_bench_dry_run_fails_for_a_suite_whose_jobs_all_fail(capsys, tmp_path):
     rc, _, err = cli(capsys, "bench", suite, "--out", tmp_path / "b", "--dry-run", "--quiet")
     one_line_error(rc, err, "tracking.lr", "1 of 1 jobs")
     assert not (tmp_path / "b").exists()
+
+
+def test_corrupt_train_eventnet_checkpoint(capsys, scene, tmp_path):
+    w = tmp_path / "w.pt"
+    (tmp_path / "w.pt.ckpt").write_bytes(b"\x80\x04garbage")
+    rc, _, err = cli(capsys, "train-eventnet", "--data", scene, "--out", w, "--steps", "1", "--base",
+                     "4", "--batch", "2", "--scale", "0.5", "--resume", "--quiet")
+    one_line_error(rc, err, "w.pt.ckpt", "corrupt")
+    assert not w.exists()
+
+
+def test_progress_bar_shows_no_nan_loss(capsys, scene, tmp_path):
+    out = tmp_path / "run"
+    args = [a for a in run_args(scene, out, "--set", "data.num_frames=3") if a != "--quiet"]
+    rc, _, err = cli(capsys, *args)
+    assert rc == 0, err
+    assert "loss=" in err and "loss=nan" not in err and "loss=-" not in err

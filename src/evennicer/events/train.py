@@ -380,7 +380,11 @@ def train(opts: TrainOptions, log=print) -> dict:
         if not ckpt.is_file():
             raise DataError(f"{ckpt}: no checkpoint to resume from")
         try:
-            state = torch.load(ckpt, map_location="cpu", weights_only=True)
+            import warnings
+
+            with warnings.catch_warnings():  # torch's protocol warning on a foreign pickle
+                warnings.simplefilter("ignore")
+                state = torch.load(ckpt, map_location="cpu", weights_only=True)
             sd = state["model"]
             base, heads = infer_architecture(sd, str(ckpt))
             if (base, heads) != (opts.base, opts.heads):
@@ -390,8 +394,11 @@ def train(opts: TrainOptions, log=print) -> dict:
             optim.load_state_dict(state["optimizer"])
             gen.set_state(state["generator"])
             step, history = int(state["step"]), list(state.get("history", []))
-        except (KeyError, TypeError, RuntimeError) as e:
-            raise DataError(f"{ckpt}: not a train-eventnet checkpoint ({type(e).__name__})") from None
+        except DataError:
+            raise
+        except Exception as e:  # noqa: BLE001 - a corrupt or foreign file (pickle, zip, EOF, keys)
+            raise DataError(f"{ckpt}: not a train-eventnet checkpoint, or a corrupt one "
+                            f"({type(e).__name__}); delete it to start afresh") from None
         log(f"resumed from {ckpt} at step {step}")
 
     meta = {"scale": opts.scale, "out_scale": out_scale, "tau_max": opts.tau_max,
