@@ -114,6 +114,10 @@ class SyntheticDataset(ReplicaDataset):
         scene_cam.crop_edge, scene_cam.resize = cam_cfg.crop_edge, cam_cfg.resize
         scene_cam.depth_max = cam_cfg.depth_max
         super().__init__(scene_cam, data)
+        if cam_cfg.png_depth_scale != scene_cam.png_depth_scale:
+            self.notes.append(f"camera.png_depth_scale={cam_cfg.png_depth_scale:g} not used: the "
+                              f"scene's {root / 'camera.yaml'} ({scene_cam.png_depth_scale:g}) "
+                              "describes its depth files")
 
     def _timestamps(self, n: int) -> np.ndarray:
         ts = np.asarray(self.meta.get("timestamps", []), dtype=np.float64)
