@@ -370,3 +370,43 @@ def test_progress_bar_shows_no_nan_loss(capsys, scene, tmp_path):
     rc, _, err = cli(capsys, *args)
     assert rc == 0, err
     assert "loss=" in err and "loss=nan" not in err and "loss=-" not in err
+
+
+KILLER = """
+import os, sys
+import evennicer.slam.checkpoint as ck
+from evennicer.cli.main import main
+real, calls = ck.torch.save, []
+def save(state, path):  # the second checkpoint: half written, then the process dies (kill -9)
+    calls.append(path)
+    if len(calls) == 2:
+        real(state, path)
+        with open(path, "r+b") as fh:
+            fh.truncate(os.path.getsize(path) // 2)
+        os._exit(137)
+    real(state, path)
+ck.torch.save = save
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_killed_during_a_checkpoint_write_resumes_to_the_same_trajectory(capsys, scene, finished,
+                                                                         tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-c", KILLER, *map(str, run_args(scene, out, *KEEP_GOING))],
+                       capture_output=True, text=True, env=env)
+    assert r.returncode == 137, r.stderr[-2000:]
+    ck = out / "ckpt"
+    assert [p.name for p in ck.glob("ckpt_*.pt")] == ["ckpt_000002.pt"]
+    assert list(ck.glob(".ckpt_*"))  # the half-written temporary a kill leaves
+    rc, _, err = cli(capsys, *resume_args(scene, out))
+    assert rc == 0, err
+    assert not list(ck.glob(".ckpt_*"))
+    a, b = np.load(finished / "traj.npz"), np.load(out / "traj.npz")
+    assert a["frame_ids"].tolist() == b["frame_ids"].tolist()
+    np.testing.assert_allclose(b["est"], a["est"], atol=1e-5, rtol=0)

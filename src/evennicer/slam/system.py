@@ -418,7 +418,7 @@ class SLAM:
             res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
                                      iters=iters, lr=lr, trans_lr_factor=tf)
-            self.last_loss = res.loss if np.isfinite(res.loss) else res.extra_loss
+            self.last_loss = res.loss
             if iters > 0 and res.iters > 0:
                 s.tracked += 1
                 if np.isfinite(res.c2w).all() and np.abs(np.asarray(res.c2w) - init).max() > MOVED_TOL:
