@@ -136,7 +136,7 @@ STUCK_MIN_FRAMES = 3
 MOVED_TOL = 1e-5  # a pose entry changed by more than this (float32 round trips: ~1e-7) moved
 CHECKPOINT_KEYS = ("config", "model", "run", "keyframes", "tracker", "mapper", "lost")
 # config keys a --resume may change (they do not change what is computed)
-RESUME_MAY_CHANGE = ("output.", "eval.", "device", "data.events_path")
+RESUME_MAY_CHANGE = ("output.", "eval.", "device")
 
 
 def _flatten(d, prefix: str = "") -> dict:
