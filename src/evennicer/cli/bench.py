@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_output_args, emit
+from .common import add_output_args, emit, positive_float
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -17,7 +17,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="parallel jobs (local: default 1; ray: CPUs of a local cluster)")
     p.add_argument("--root", default=None, help="value of {root} in the suite's scene paths (replica)")
-    p.add_argument("--timeout", type=float, default=None, help="seconds per command before it is killed")
+    p.add_argument("--timeout", type=positive_float, default=None,
+                   help="seconds per command before it is killed")
     p.add_argument("--dry-run", action="store_true", help="list the jobs and what is done; run nothing")
     p.add_argument("--report-only", action="store_true",
                    help="run nothing; write the tables and chart of the jobs finished so far")
@@ -34,6 +35,9 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs: expected an integer >= 1, got {args.jobs}")
     suite = load_suite(args.suite)
     out = Path(args.out) if args.out else Path("bench") / suite.name
+    from ..runs import check_output_path
+
+    check_output_path(out, folder=True)
     quiet = args.quiet or args.json
 
     def say(s: str) -> None:
@@ -46,6 +50,11 @@ def main(args: argparse.Namespace) -> int:
         lines = [f"{suite.name}: {res['jobs']} jobs, {len(res['skipped'])} done, {len(res['todo'])} to run"]
         lines += [f"  [{'x' if p['done'] else ' '}] {p['id']}: {' '.join(p['command'])}" for p in res["plan"]]
         emit(args, res, "\n".join(lines))
+        bad = res.get("invalid", [])
+        if bad:  # the jobs that would fail at their start: bad input, as `run` would say
+            print(f"evennicer bench: error: {len(bad)} of {len(res['todo'])} jobs to run will fail: "
+                  f"{bad[0]['id']}: {bad[0]['error']}", file=sys.stderr)
+            return 2
         return 0
     text = [f"{suite.name}: {res['jobs']} jobs: {len(res['done'])} run, {len(res['skipped'])} skipped "
             f"(already finished), {len(res['failed'])} failed; {res['seconds']:.0f} s",

@@ -13,9 +13,10 @@ from typing import Any
 
 
 def opt(default: Any, *, lo: float | None = None, hi: float | None = None,
-        choices: tuple | None = None, doc: str = "") -> Any:
-    """A dataclass field with validation metadata. Mutable defaults are copied per instance."""
-    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+        choices: tuple | None = None, doc: str = "", positive: bool = False) -> Any:
+    """A dataclass field with validation metadata. Mutable defaults are copied per instance.
+    ``positive``: the value must be > 0 (learning rates). Floats must be finite (no NaN/inf)."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "doc": doc, "positive": positive}
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda d=default: _deepcopy(d), metadata=meta)
     return field(default=default, metadata=meta)
@@ -89,7 +90,7 @@ class DecodersConfig:
                             "nice = NICE-SLAM's middle_fine.pt at `weights`")
     weights: str | None = opt(None, doc="path of decoder weights; None = bundled file")
     freeze_after_calls: int = opt(3, lo=0, doc="online geometry decoders frozen after N map calls")
-    lr: float = opt(0.003, lo=0.0, doc="online geometry decoder learning rate (x lr_factor)")
+    lr: float = opt(0.003, positive=True, doc="online geometry decoder learning rate (x lr_factor)")
 
 
 @dataclass
@@ -117,7 +118,7 @@ class RenderingConfig:
 class TrackingConfig:
     iters: int = opt(10, lo=0, doc="optimisation iterations per frame")
     pixels: int = opt(200, lo=1, doc="rays sampled per iteration")
-    lr: float = opt(0.001, lo=0.0, doc="pose learning rate (Adam)")
+    lr: float = opt(0.001, positive=True, doc="pose learning rate (Adam)")
     rot_lr_factor: float = opt(1.0, lo=0.0, doc="rotation lr = lr * factor (NICE seperate_LR: 0.2)")
     ignore_edge_w: int = opt(20, lo=0, doc="pixels left out at the left/right border")
     ignore_edge_h: int = opt(20, lo=0, doc="pixels left out at the top/bottom border")
@@ -142,20 +143,20 @@ class MappingConfig:
     keyframe_selection: str = opt("overlap", choices=("overlap", "overlap_topk", "global"),
                                   doc="window keyframes: overlapping ones at random, the top-k, or any")
     ba: bool = opt(True, doc="also optimise the window's keyframe poses (bundle adjustment)")
-    ba_cam_lr: float = opt(0.001, lo=0.0, doc="pose learning rate in bundle adjustment")
+    ba_cam_lr: float = opt(0.001, positive=True, doc="pose learning rate in bundle adjustment")
     w_color: float = opt(0.2, lo=0.0, doc="weight of the colour term")
     frustum_selection: bool = opt(True, doc="update only grid nodes in the current frustum")
-    lr_first_factor: float = opt(5.0, lo=0.0, doc="learning-rate factor on the first frame")
-    lr_factor: float = opt(1.0, lo=0.0, doc="learning-rate factor after it")
+    lr_first_factor: float = opt(5.0, positive=True, doc="learning-rate factor on the first frame")
+    lr_factor: float = opt(1.0, positive=True, doc="learning-rate factor after it")
     middle_iter_ratio: float = opt(0.4, lo=0.0, hi=1.0, doc="share of iterations in the middle stage")
     fine_iter_ratio: float = opt(0.6, lo=0.0, hi=1.0,
                                  doc="iterations up to this share run the fine stage, then the colour stage")
     color_refine: bool = opt(True, doc="final colour refinement after the last frame")
     refine_iters: int = opt(300, lo=0, doc="iterations of the final refinement")
     refine_outer: int = opt(5, lo=1, doc="calls the refinement is split into")
-    lr_middle: float = opt(0.1, lo=0.0, doc="middle grid lr in the middle stage")
-    lr_fine_stage: float = opt(0.005, lo=0.0, doc="middle+fine grid lr in fine/color stages")
-    lr_color: float = opt(0.005, lo=0.0, doc="color grid and color decoder lr")
+    lr_middle: float = opt(0.1, positive=True, doc="middle grid lr in the middle stage")
+    lr_fine_stage: float = opt(0.005, positive=True, doc="middle+fine grid lr in fine/color stages")
+    lr_color: float = opt(0.005, positive=True, doc="color grid and color decoder lr")
     w_occupancy: float = opt(0.0, lo=0.0, doc="weight of the soft occupancy BCE along rays "
                              "(losses.occupancy_loss; 0 = NICE-SLAM's loss)")
     occupancy_softness: float = opt(0.02, lo=1e-4, doc="tau (m) of its target sigmoid((z - D) / tau)")
@@ -223,7 +224,7 @@ class EventsConfig:
     sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
     event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
                                                        "null = mode's (faithful/paper: tracking.iters)")
-    event_only_lr: float | None = opt(None, lo=0.0, doc="null = mode's (faithful/paper: tracking.lr)")
+    event_only_lr: float | None = opt(None, positive=True, doc="null = mode's (faithful/paper: tracking.lr)")
     event_only_trans_lr_factor: float | None = opt(
         None, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
                           "constant-speed guess); null = mode's (faithful/paper: 1)")
