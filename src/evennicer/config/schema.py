@@ -232,10 +232,9 @@ class EventsConfig:
                                     doc="sparse loss: the renderer's pruning pass runs on every "
                                         "k-th iteration of a frame and the others reuse it "
                                         "(1 = every iteration, exact); null = mode's")
-    odometry: str | None = opt(None, choices=("none", "rotation", "pose"),
-                               doc="start each frame's tracking from event odometry against the "
-                                   "last RGB-D frame (slam.event_odometry): rotation only, full "
-                                   "pose, or none; null = mode's (default: rotation)")
+    odometry: str = opt("none", choices=("none", "rotation", "pose"),
+                        doc="start each frame's tracking from event odometry against the last "
+                            "RGB-D frame (slam.event_odometry): rotation only, full pose, or none")
     render_depth: str | None = opt(None, choices=("gt", "initial", "warp"),
                                    doc="event-render samples on event-only frames: gt = the "
                                        "original's leak, initial = depth rendered at the guess, "

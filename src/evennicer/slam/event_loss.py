@@ -34,10 +34,11 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
   around the last RGB-D frame's depth warped to the guess (``render_depth: warp``,
   ``geometry.warp_depth``) and the renderer's pruning pass runs on every 4th iteration only
   (``prune_refresh: 4``). With ``loss: dense`` it is
-  ``paper`` plus coarse-to-fine kernels (the paper's future work). Each frame's tracking starts
-  from event odometry (``odometry: rotation``, :mod:`.event_odometry`): the rotation that best
-  explains the events since the last RGB-D frame given that frame's image and depth, with the
-  translation extrapolated from the last two RGB-D frames' estimates.
+  ``paper`` plus coarse-to-fine kernels (the paper's future work). With ``odometry: rotation``
+  (the real-data preset ``tum/cpu_evennicer_tau3``) each frame's tracking starts from event
+  odometry (:mod:`.event_odometry`): the rotation that best explains the events since the last
+  RGB-D frame given that frame's image and depth, with the translation extrapolated from the last
+  two RGB-D frames' estimates.
 
 Deliberate differences from the original in every mode: int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
@@ -88,21 +89,20 @@ MODE_PRESETS: dict[str, dict] = {
                      downsample="nearest", quantize_target=True, select_by="event",
                      best_pose="post_step", render_depth="gt", reference="gt",
                      event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                     prune_refresh=1, odometry="none"),
+                     prune_refresh=1),
     "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
                   downsample="area", quantize_target=False, select_by="total",
                   best_pose="pre_step", render_depth="initial", reference="gt",
                   event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                  prune_refresh=1, odometry="none"),
+                  prune_refresh=1),
     # default: the sparse log-intensity loss against the map's own image at the reference pose,
-    # rotation only on event-only frames, each frame's guess from event odometry; why each value
-    # was chosen: docs/design.md, "The event loss's default".
+    # rotation only on event-only frames; why each value was chosen: docs/design.md. Event
+    # odometry is the real-data presets' (tum/cpu_evennicer_tau3), not yet the default's.
     "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
                     kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
                     quantize_target=False, select_by="total", best_pose="pre_step",
                     render_depth="warp", event_only_iters=None, event_only_lr=None,
-                    event_only_trans_lr_factor=0.0, prune_refresh=4,
-                    odometry="rotation"),
+                    event_only_trans_lr_factor=0.0, prune_refresh=4),
 }
 
 

@@ -1,16 +1,17 @@
-# EvenNICER-SLAM on a TUM sequence at CPU size: RGB-D on every 3rd frame, the event loss on every
-# frame (events.mode: default, the sparse log-intensity loss; rotation only on event-only frames).
+# EvenNICER-SLAM on a TUM sequence at CPU size: RGB-D on every 3rd frame, events on every frame.
 # Events: simulate them once on the frames as this preset reads them (320x240):
 #   evennicer events DATA --config tum/cpu_evennicer_tau3 --grid run
 # which writes DATA/events/event_images.h5 (read by default; or set data.events_path).
-# Chosen on the first frames of TUM fr1/rpy (docs/benchmarks.md, "Real data"): on event-only
-# frames the tracking lr is doubled (at the RGB-D lr the rotation barely left the guess, 3.7 ->
-# 4.0 degrees on frame 1, against 2.0 at 0.02), and the event weight is a fifth of the synthetic
-# one, so that on RGB-D frames the event term (750-1900 at 0.025) no longer swamps the depth
-# term (150-700).
+# Every frame starts from event odometry against the last RGB-D frame (events.odometry: rotation,
+# slam/event_odometry.py): hand-held rotation changes by degrees between frames, more than the
+# map-based losses can recover from a constant-speed guess. Event-only frames keep that pose
+# (event_only_iters 0): the map-based event loss moved them off it and the run diverged
+# (docs/benchmarks.md, "Real data"). On RGB-D frames the event term's weight is a fifth of the
+# synthetic one, so that it does not swamp the depth term.
 inherit_from: cpu.yaml
 events:
   enabled: true
   rgbd_every: 3
   weight: 0.005
-  event_only_lr: 0.02
+  odometry: rotation
+  event_only_iters: 0
