@@ -37,8 +37,8 @@ def test_events_on_the_run_grid(tum_slice, tmp_path):
 
 
 def test_evennicer_preset_completes_30_real_frames_with_finite_losses(tum_300, tmp_path):
-    """tum/cpu_evennicer_tau3 on the first 30 frames: completes, every tracked frame's loss (and
-    its RGB-D and event parts where present) is finite, and the estimated bound grew with the
+    """tum/cpu_evennicer_tau3 on the first 30 frames: completes, every RGB-D frame's loss and its
+    RGB-D and event parts are finite, and the estimated bound grew with the
     camera's view (logged, in summary.json). Fewer iterations than the preset's, for CI's time:
     the data path (holes, far depth, growth, events on the run's grid) is the same."""
     ev = tmp_path / "ev"
@@ -57,8 +57,10 @@ def test_evennicer_preset_completes_30_real_frames_with_finite_losses(tum_300, t
     rows = list(csv.DictReader(open(out / "frames.csv")))
     assert len(rows) == 30
     for r in rows[1:]:
-        assert np.isfinite(float(r["loss"])) and np.isfinite(float(r["event_loss"]))
-        if r["rgbd"] == "1":
+        if r["rgbd"] == "1":  # RGB-D frames: tracked against the map, both terms finite
+            assert np.isfinite(float(r["loss"])) and np.isfinite(float(r["event_loss"]))
             assert np.isfinite(float(r["rgbd_loss"])) and int(r["n_rays"]) > 0
+        else:  # event-only frames keep the event odometry's pose: no map iterations
+            assert int(r["iters"]) == 0
     log = (out / "log.txt").read_text()
     assert "grid bound grown" in log and "non-finite" not in log
