@@ -180,6 +180,23 @@ def test_truncated_jpeg(capsys, copy, tmp_path):
     one_line_error(rc, err, "frame000005.jpg", "truncated")
 
 
+def test_truncated_jpeg_outside_the_decoded_sample(capsys, copy, tmp_path, monkeypatch):
+    """Every frame's file is checked for its end marker, not only the fully decoded sample
+    (here 2 frames, so that the tiny scene has frames outside it)."""
+    from evennicer.data import validate
+    from evennicer.data.validate import sample_indices
+
+    monkeypatch.setattr(validate, "SAMPLE", 2)
+    n = len(list((copy / "results").glob("frame*.jpg")))
+    i = next(k for k in range(n) if k not in sample_indices(n))
+    p = copy / "results" / f"frame{i:06d}.jpg"
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) * 3 // 4])
+    rc, _, err = cli(capsys, *run_args(copy, tmp_path / "run"))
+    one_line_error(rc, err, p.name, "truncated")
+    assert_nothing_left(tmp_path / "run")
+
+
 def test_missing_frame_is_found_before_any_work(capsys, copy, tmp_path):
     (copy / "results" / "depth000004.png").unlink()
     rc, _, err = cli(capsys, *run_args(copy, tmp_path / "run"))

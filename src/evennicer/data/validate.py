@@ -2,12 +2,13 @@
 error before any work, not after 7 frames of it. Each problem is a one-line :class:`DataError`
 naming the file and what was expected.
 
-The check is fast on long sequences: every frame's colour and depth files must exist and their
-headers (size, bit depth) must match the camera; a sample of :data:`SAMPLE` frames spread over
-the sequence (the first and last included) is decoded in full (a truncated JPEG is an error) and
-their depths must lie in a plausible range for ``camera.png_depth_scale``. A frame outside the
-sample with a broken body is still reported when the run reads it (the run then ends as
-``failed`` with the reason in ``summary.json``).
+The check is fast on long sequences: every frame's colour and depth files must exist, their
+headers (size, bit depth) must match the camera and they must end with their format's end
+marker (a JPEG cut short has no end-of-image marker, a PNG no IEND chunk); a sample of
+:data:`SAMPLE` frames spread over the sequence (the first and last included) is decoded in full
+and their depths must lie in a plausible range for ``camera.png_depth_scale``. A frame outside the
+sample that is complete but corrupt inside is still reported when the run reads it (the run then
+ends as ``failed`` with the reason in ``summary.json``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,26 @@ def _open_header(path: Path, what: str):
     except (UnidentifiedImageError, OSError) as e:
         raise DataError(f"{path}: cannot decode {what} ({e}); expected a "
                         f"{'16-bit PNG' if what == 'depth' else 'JPEG or PNG'}") from None
+
+
+JPEG_SOI, JPEG_EOI = b"\xff\xd8", b"\xff\xd9"
+PNG_SIG = b"\x89PNG\r\n\x1a\n"
+
+
+def _check_complete(path: Path, what: str) -> None:
+    """A JPEG must hold its end-of-image marker and a PNG its IEND chunk within the file's last
+    64 bytes (writers may pad after them); a file cut short has neither."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+        f.seek(0, 2)
+        f.seek(max(0, f.tell() - 64))
+        tail = f.read()
+    if head.startswith(JPEG_SOI) and JPEG_EOI not in tail:
+        raise DataError(f"{path}: {what} is truncated (the JPEG has no end-of-image marker); "
+                        "expected a complete file")
+    if head.startswith(PNG_SIG) and b"IEND" not in tail:
+        raise DataError(f"{path}: {what} is truncated (the PNG has no IEND chunk); expected a "
+                        "complete file")
 
 
 def _decode_fully(path: Path, what: str) -> None:
@@ -78,7 +99,9 @@ def validate_dataset(ds) -> list[str]:
         if size != want:
             raise DataError(f"{cpath}: image is {size[0]}x{size[1]}, the camera config says "
                             f"{want[0]}x{want[1]} (camera.width, camera.height)")
+        _check_complete(cpath, "image")
         dsize, mode = _open_header(dpath, "depth")
+        _check_complete(dpath, "depth")
         if mode not in DEPTH_MODES:
             bits = "8-bit" if mode in ("L", "P", "1", "LA") else f"mode {mode}"
             raise DataError(f"{dpath}: depth PNG is {bits}, expected a single-channel 16-bit PNG "
