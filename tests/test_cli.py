@@ -71,6 +71,9 @@ def test_happy_path_of_each_command(tmp_path):
     assert r.returncode == (0 if summary["status"] == "completed" else 1), r.stderr[-2000:]  # exit codes
     for name in ("config.yaml", "traj_est.txt", "traj.npz", "log.txt"):
         assert (run / name).is_file(), name
+    loaded = [ln for ln in (run / "config.yaml").read_text().splitlines() if ln.startswith("# loaded")]
+    assert len(loaded) == 1 and "synthetic/evennicer.yaml <- " in loaded[0] \
+        and loaded[0].endswith("synthetic/synthetic.yaml")  # the files inherit_from loaded
 
     cli("eval", str(run), "--quiet", "--set", "eval.mesh_samples=2000", "--set", "eval.depth_views=2",
         "--set", "eval.depth_view_size=16", "--set", "eval.psnr_frames=1")

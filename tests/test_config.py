@@ -1,7 +1,7 @@
 import pytest
 
 from evennicer.config import load_config
-from evennicer.config.loader import dump_yaml, load_raw
+from evennicer.config.loader import dump_yaml, inherit_chain, load_raw
 from evennicer.errors import ConfigError
 
 
@@ -31,6 +31,8 @@ def test_inherit_from_a_bundled_preset_by_name_and_the_neighbour_wins(tmp_path):
     (tmp_path / "tum").mkdir()
     write(tmp_path / "tum" / "cpu_evennicer_tau3.yaml", "tracking: {iters: 4}\n")
     assert load_config(mine).tracking.iters == 4  # the file beside it wins
+    assert inherit_chain(mine) == [mine.resolve(), (tmp_path / "tum" / "cpu_evennicer_tau3.yaml")
+                                   .resolve()]
     bad = write(tmp_path / "bad.yaml", "inherit_from: tum/nope.yaml\n")
     with pytest.raises(ConfigError, match="nor a bundled config"):
         load_config(bad)

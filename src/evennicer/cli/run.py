@@ -32,6 +32,7 @@ def configure(p):
 def main(args) -> int:
     import dataclasses
 
+    from ..config.loader import inherit_chain
     from ..data import open_dataset
     from ..data.validate import validate_dataset
     from ..device import select_device
@@ -68,7 +69,9 @@ def main(args) -> int:
     try:
         summary = run_slam(cfg, dataset, device, run_dir, resume=args.resume,
                            progress=cfg.output.progress and not args.quiet,
-                           on_frame=viewer.on_frame if viewer is not None else None)
+                           on_frame=viewer.on_frame if viewer is not None else None,
+                           sources=[str(p) for p in inherit_chain(args.config)]
+                           if args.config else None)
     except BaseException:
         if not run_dir.started:  # failed before its first file: leave nothing behind
             run_dir.discard()

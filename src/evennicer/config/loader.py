@@ -64,6 +64,33 @@ def _merge(base: dict, over: dict, prov: dict, src: str, prefix: str = "") -> No
             prov[key] = src
 
 
+def _parent_path(path: Path, parent) -> Path:
+    """The file ``inherit_from: parent`` of ``path`` names: beside ``path`` (or absolute), else
+    the bundled preset of that name; the neighbour wins."""
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: inherit_from: expected a file name, got {parent!r}")
+    ppath = (path.parent / parent) if not Path(parent).is_absolute() else Path(parent)
+    if not ppath.is_file() and (BUNDLED / parent).is_file():
+        ppath = BUNDLED / parent
+    if not ppath.is_file():
+        raise ConfigError(f"{path}: inherit_from: no such file {ppath} (nor a bundled config "
+                          f"{parent!r})")
+    return ppath
+
+
+def inherit_chain(path: str | Path) -> list[Path]:
+    """The files a config loads, itself first, then each ``inherit_from`` parent in turn."""
+    chain = [resolve_config_path(path).resolve()]
+    while True:
+        parent = _read_yaml(chain[-1]).get("inherit_from")
+        if parent is None:
+            return chain
+        nxt = _parent_path(chain[-1], parent).resolve()
+        if nxt in chain:
+            raise ConfigError(f"{chain[-1]}: inherit_from forms a cycle")
+        chain.append(nxt)
+
+
 def load_raw(path: str | Path, _seen: tuple = ()) -> tuple[dict, dict]:
     """Load one YAML file with its ``inherit_from`` chain. Returns (dict, provenance)."""
     path = resolve_config_path(path).resolve()
@@ -74,15 +101,7 @@ def load_raw(path: str | Path, _seen: tuple = ()) -> tuple[dict, dict]:
     merged: dict = {}
     prov: dict = {}
     if parent is not None:
-        if not isinstance(parent, str):
-            raise ConfigError(f"{path}: inherit_from: expected a file name, got {parent!r}")
-        ppath = (path.parent / parent) if not Path(parent).is_absolute() else Path(parent)
-        if not ppath.is_file() and (BUNDLED / parent).is_file():
-            ppath = BUNDLED / parent  # a bundled preset by name; a neighbour of the file wins
-        if not ppath.is_file():
-            raise ConfigError(f"{path}: inherit_from: no such file {ppath} (nor a bundled config "
-                              f"{parent!r})")
-        merged, prov = load_raw(ppath, _seen + (path,))
+        merged, prov = load_raw(_parent_path(path, parent), _seen + (path,))
     _merge(merged, data, prov, str(path))
     return merged, prov
 

@@ -607,9 +607,11 @@ def make_model(cls, cfg: Config, bound: np.ndarray, device: torch.device):
 
 def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume: bool = False,
              progress: bool = False, strict_rgbd: bool = False, stop_after: int | None = None,
-             extra_terms_factory: Callable | None = None, on_frame: Callable | None = None) -> dict:
+             extra_terms_factory: Callable | None = None, on_frame: Callable | None = None,
+             sources: list[str] | None = None) -> dict:
     """Run (or resume) and write the run directory. Returns summary.json's content.
-    ``on_frame(slam, t)``: called after every processed frame (and the one tracking is lost at)."""
+    ``on_frame(slam, t)``: called after every processed frame (and the one tracking is lost at);
+    ``sources``: the config files loaded (``config.inherit_chain``), noted in config.yaml."""
     found = resume_checkpoint(cfg, dataset, run_dir) if resume else None
     slam = SLAM(cfg, dataset, device, run_dir, strict_rgbd=strict_rgbd,
                 extra_terms_factory=extra_terms_factory, on_frame=on_frame)
@@ -620,7 +622,8 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
         run_dir.started = True
         how = ("estimated from frame 0's depth, grows with the map (log.txt, summary.json)"
                if slam.grows else "given")
-        run_dir.write_text("config.yaml", dump_yaml(cfg) +
+        loaded = f"# loaded from: {' <- '.join(sources)}\n" if sources else ""
+        run_dir.write_text("config.yaml", dump_yaml(cfg) + loaded +
                            f"# grid.bound in use at the start: {format_bound(slam.bound)} ({how})\n")
         run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
                     f"{len(slam.schedule)} frames, device {device}, bound {format_bound(slam.bound)} "
