@@ -121,3 +121,15 @@ def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):
     assert len(lines) == summary["frames_processed"] and len(lines[0].split()) == 8
     # an existing run directory needs --force or --resume (one-line error, exit 2)
     assert cli_main(["run", "tum/fr1_rpy", "--out", str(out), "--quiet"]) == 2
+
+
+def test_loss_jump_warning():
+    from evennicer.slam.system import loss_jump_warning
+
+    rows = [{"rgbd": 1, "rgbd_loss": v} for v in (100.0, 120.0, 90.0, 110.0, 105.0)]
+    rows.append({"rgbd": 0, "rgbd_loss": float("nan")})  # event-only frames do not count
+    assert loss_jump_warning(rows, 2000.0) is None
+    msg = loss_jump_warning(rows, 3.08e7)
+    assert msg is not None and "the median of the 5 earlier RGB-D frames" in msg
+    assert loss_jump_warning(rows[:3], 3.08e7) is None  # too few frames to judge
+    assert loss_jump_warning(rows, float("nan")) is None

@@ -205,6 +205,24 @@ def _motion(poses: list[np.ndarray]) -> tuple[float, float]:
     return trans, rot
 
 
+LOSS_JUMP = 100.0  # an RGB-D loss this many times the median of the earlier ones is worth a line
+
+
+def loss_jump_warning(records: list[dict], loss: float, min_frames: int = 5) -> str | None:
+    """A warning when an RGB-D frame's tracking loss is at least :data:`LOSS_JUMP` times the
+    median RGB-D loss of the earlier frames' ``records`` (frames.csv rows; at least
+    ``min_frames`` of them): the tracking is likely failing before the lost detector fires."""
+    past = [float(r["rgbd_loss"]) for r in records
+            if r.get("rgbd") and np.isfinite(float(r.get("rgbd_loss", float("nan"))))]
+    if len(past) < min_frames or not np.isfinite(loss):
+        return None
+    med = float(np.median(past))
+    if med <= 0 or loss < LOSS_JUMP * med:
+        return None
+    return (f"tracking loss {loss:.3g} is {loss / med:.0f}x the median of the {len(past)} earlier "
+            "RGB-D frames (the tracking may be failing)")
+
+
 FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays")
 
 
@@ -399,6 +417,9 @@ class SLAM:
             if self.run_dir is not None:
                 for note in res.notes:
                     self.run_dir.log(f"frame {t}: {note}")
+                warning = loss_jump_warning(s.records, res.rgbd_loss) if rgbd else None
+                if warning:
+                    self.run_dir.log(f"warning: frame {t}: {warning}")
             reason = self.lost.check(res, s.est[-1], rgbd)
             if reason is not None:
                 s.status = "lost"
