@@ -237,7 +237,8 @@ def test_a_bad_frame_found_mid_sequence_writes_summary_and_log(capsys, copy, tmp
 
     monkeypatch.setattr(validate, "SAMPLE", 2)  # frames 0 and 5 decoded; frame 3's body is not
     p = copy / "results" / "depth000003.png"
-    p.write_bytes(p.read_bytes()[:60])  # the header reads, the image does not decode
+    data = p.read_bytes()
+    p.write_bytes(data[:60] + data[-12:])  # header and IEND end marker read, the image does not
     out = tmp_path / "run"
     rc, _, err = cli(capsys, *run_args(copy, out))
     one_line_error(rc, err, "depth000003.png")
