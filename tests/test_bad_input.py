@@ -46,11 +46,14 @@ def scene(tmp_path_factory) -> Path:
     return out
 
 
+def copied(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
 @pytest.fixture
 def copy(scene, tmp_path) -> Path:
-    dst = tmp_path / "scene"
-    shutil.copytree(scene, dst)
-    return dst
+    return copied(scene, tmp_path / "scene")
 
 
 def run_args(data: Path, out: Path, *extra: str) -> list[str]:
@@ -304,9 +307,7 @@ def finished(scene, tmp_path_factory):
 
 @pytest.fixture
 def run_copy(finished, tmp_path) -> Path:
-    dst = tmp_path / "run"
-    shutil.copytree(finished, dst)
-    return dst
+    return copied(finished, tmp_path / "run")
 
 
 def resume_args(scene: Path, out: Path, *extra: str) -> list[str]:
