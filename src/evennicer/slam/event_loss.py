@@ -347,9 +347,6 @@ class EventTerm(TrackerTerm):
         self.tau = int(tau)
         self.seed = int(seed)
         self.select_by_term = settings.select_by == "event"
-        # per-frame overrides of the tracker (None = the tracker's own)
-        self.event_only_iters = settings.event_only_iters
-        self.event_only_lr = settings.event_only_lr
         self.best_pose = settings.best_pose
         self.tracking_iters = int(tracking_iters)
         self.h, self.w = low_res_size(camera, settings.scale)
@@ -365,13 +362,13 @@ class EventTerm(TrackerTerm):
     def iterations(self, rgbd: bool, default_iters: int) -> int:
         """Tracker iterations on this frame (slam.system asks): the resolved
         ``event_only_iters`` on event-only frames when set, else ``default_iters``."""
-        if not rgbd and self.event_only_iters is not None:
-            return int(self.event_only_iters)
+        if not rgbd and self.s.event_only_iters is not None:
+            return int(self.s.event_only_iters)
         return int(default_iters)
 
     def learning_rate(self, rgbd: bool, default_lr: float) -> float:
-        if not rgbd and self.event_only_lr is not None:
-            return float(self.event_only_lr)
+        if not rgbd and self.s.event_only_lr is not None:
+            return float(self.s.event_only_lr)
         return float(default_lr)
 
     def trans_lr_factor(self, rgbd: bool) -> float:
@@ -432,7 +429,10 @@ class EventTerm(TrackerTerm):
         pos = eo.anchored_translation(self._anchors, int(frame.index))
         if pos is not None:
             init_c2w[:3, 3] = pos
-        levels = eo.build_levels(self.camera, eo.log_gray(w.ref_rgb), w.ref_depth, w.acc,
+        from ..events.generators import log_gray
+
+        rgb = torch.as_tensor(np.asarray(w.ref_rgb, dtype=np.float32)).permute(2, 0, 1)[None]
+        levels = eo.build_levels(self.camera, log_gray(rgb)[0, 0].numpy(), w.ref_depth, w.acc,
                                  self.s.contrast, len(eo.ITERS), self.device)
         return eo.event_odometry(levels, w.ref_c2w, init_c2w, self.s.contrast, eo.ITERS,
                                  eo.ROBUST, rotation_only=self.s.odometry == "rotation")

@@ -22,13 +22,12 @@ model (occlusions, depth holes, event noise, the C quantisation of small changes
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..events.images import GRAY_WEIGHTS as _GRAY
 from ..geometry import PinholeCamera
 from .solver import lm_pose
 
@@ -37,13 +36,6 @@ ITERS = (2, 3, 4, 4)
 #: Cauchy scale of the residuals, in events.
 ROBUST = 2.0
 
-
-
-def log_gray(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
-    """(H, W, 3) RGB in [0, 1] -> (H, W) float32 ln(gray + eps)."""
-    x = np.clip(np.asarray(rgb, dtype=np.float32), 0.0, 1.0)
-    g = _GRAY[0] * x[..., 0] + _GRAY[1] * x[..., 1] + _GRAY[2] * x[..., 2]
-    return np.log(g + eps).astype(np.float32)
 
 
 def halve(img: torch.Tensor, valid: torch.Tensor | None = None
@@ -62,9 +54,10 @@ def halve(img: torch.Tensor, valid: torch.Tensor | None = None
 
 
 def halve_camera(cam: PinholeCamera) -> PinholeCamera:
-    """The camera of :func:`halve`'s output: pixel centres of the 2x2 blocks."""
-    return PinholeCamera(cam.height // 2, cam.width // 2, cam.fx / 2, cam.fy / 2,
-                         (cam.cx + 0.5) / 2 - 0.5, (cam.cy + 0.5) / 2 - 0.5)
+    """The camera of :func:`halve`'s output: the image cut to even sides (which keeps the
+    intrinsics), then scaled by one half."""
+    h, w = cam.height // 2, cam.width // 2
+    return replace(cam, height=2 * h, width=2 * w).scaled(h, w)
 
 
 def anchored_translation(anchors: list[tuple[int, np.ndarray]], t: int) -> np.ndarray | None:
@@ -172,4 +165,4 @@ def event_odometry(levels: list[Level], ref_c2w: np.ndarray, init_c2w: np.ndarra
 
 
 __all__ = ["ITERS", "Level", "ROBUST", "anchored_translation", "build_levels", "event_odometry",
-           "halve", "halve_camera", "level_residuals", "log_gray"]
+           "halve", "halve_camera", "level_residuals"]

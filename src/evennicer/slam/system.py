@@ -206,13 +206,14 @@ def _motion(poses: list[np.ndarray]) -> tuple[float, float]:
 
 
 LOSS_JUMP = 100.0  # an RGB-D loss this many times the median of the earlier ones is worth a line
+RECENT = 100  # frames.csv rows that median looks back on (a per-frame cost independent of n)
 
 
 def loss_jump_warning(records: list[dict], loss: float, min_frames: int = 5) -> str | None:
     """A warning when an RGB-D frame's tracking loss is at least :data:`LOSS_JUMP` times the
-    median RGB-D loss of the earlier frames' ``records`` (frames.csv rows; at least
+    median RGB-D loss of the last :data:`RECENT` frames' ``records`` (frames.csv rows; at least
     ``min_frames`` of them): the tracking is likely failing before the lost detector fires."""
-    past = [float(r["rgbd_loss"]) for r in records
+    past = [float(r["rgbd_loss"]) for r in records[-RECENT:]
             if r.get("rgbd") and np.isfinite(float(r.get("rgbd_loss", float("nan"))))]
     if len(past) < min_frames or not np.isfinite(loss):
         return None
