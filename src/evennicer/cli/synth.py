@@ -25,6 +25,20 @@ def configure(p):
         action="store_true",
         help="4x faster camera (the hard case); every 5th frame is then >= 5 cm apart",
     )
+    p.add_argument(
+        "--motion",
+        choices=("smooth", "handheld"),
+        default="smooth",
+        help="smooth: a spline at constant speed (the paper-like benchmark, default); handheld: "
+        "TUM fr1/rpy-like swings of rotation and a centre that speeds up, stops and turns back",
+    )
+    p.add_argument(
+        "--angular-speed",
+        type=positive_float,
+        default=70.0,
+        help="--motion handheld: median angular speed in deg/s at 30 fps (default 70; fr1/rpy: 67); "
+        "--speed then scales the centre's top speed of 0.3 m/s",
+    )
     p.add_argument("--seed", type=int, default=0, help="layout/texture/trajectory seed (default 0)")
     p.add_argument("--supersample", type=int, default=2, help="k x k rays per pixel for anti-aliasing")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
@@ -45,6 +59,8 @@ def main(args) -> int:
         height=args.height,
         speed=args.speed,
         fast=args.fast,
+        motion=args.motion,
+        angular_speed=args.angular_speed,
         seed=args.seed,
         force=args.force,
         preview=args.preview,
@@ -71,7 +87,8 @@ def main(args) -> int:
     if "mean_translation_per_frame_m" in m:
         text += (
             f"\n  motion: {100 * m['mean_translation_per_frame_m']:.2f} cm/frame, "
-            f"{m['mean_rotation_per_frame_deg']:.2f} deg/frame; min 5-frame step "
+            f"{m['mean_rotation_per_frame_deg']:.2f} deg/frame (median {m['angular_speed_median_dps']:.0f}, "
+            f"90th percentile {m['angular_speed_p90_dps']:.0f} deg/s); min 5-frame step "
             f"{100 * m.get('min_translation_5_frames_m', 0):.1f} cm; min distance to surfaces "
             f"{m['min_distance_to_surface_m']:.2f} m"
         )

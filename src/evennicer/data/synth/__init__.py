@@ -13,6 +13,10 @@ Camera speed: 0.3 m/s x ``speed`` (about 1 cm and 0.4-0.5 degrees per frame at 3
 ``fast``. Every 5th frame is at least 0.6 x 5 x (speed per frame) apart (sharper turns are
 redrawn), so the EvenNICER benchmark's ">= 5 cm between every 5th frame" holds with ``fast``
 (>= 12 cm) or with ``speed >= 1.7``; ``meta.json`` -> ``motion`` reports the measured figures.
+
+``motion="handheld"`` (``--motion handheld``): TUM fr1/rpy-like swings of rotation (median angular
+speed ``angular_speed`` = 70 deg/s, 90th percentile >= 1.5 x that) and a centre that speeds up to
+0.3 x ``speed`` m/s, stops and turns back (:class:`HandheldTrajectory`).
 """
 
 from .generate import (
@@ -27,7 +31,7 @@ from .generate import (
 )
 from .presets import BARE, PRESETS, bare_spec, build_spec
 from .scene import Scene
-from .trajectory import Trajectory, generate_trajectory, motion_stats
+from .trajectory import HandheldTrajectory, Trajectory, generate_handheld, generate_trajectory, motion_stats
 
 __all__ = [
     "BARE",
@@ -36,6 +40,7 @@ __all__ = [
     "GENERATOR_VERSION",
     "PRESETS",
     "Scene",
+    "HandheldTrajectory",
     "Trajectory",
     "bare_spec",
     "build_scene",
@@ -43,6 +48,7 @@ __all__ = [
     "camera_speed",
     "default_camera",
     "generate",
+    "generate_handheld",
     "generate_trajectory",
     "load_scene",
     "motion_stats",

@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import tempfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -33,11 +34,14 @@ from .presets import BARE, PRESETS, build_spec
 from .scene import Scene
 from .trajectory import (
     FAST_FACTOR,
+    HANDHELD_ANGULAR_SPEED,
+    HANDHELD_TRANSLATION_SPEED,
     REPLICA_SPEED,
-    Trajectory,
     TrajectoryError,
+    generate_handheld,
     generate_trajectory,
     motion_stats,
+    trajectory_from_dict,
 )
 
 GENERATOR_VERSION = "2"  # bump whenever geometry, textures or shading change (load_scene checks it)
@@ -45,6 +49,7 @@ FPS = 30.0
 DEPTH_SCALE = 6553.5
 REPLICA_W, REPLICA_FX = 1200, 600.0
 RENDER_THREADS = 2
+MOTIONS = ("smooth", "handheld")
 
 
 def default_camera(width: int = 320, height: int = 180) -> PinholeCamera:
@@ -67,16 +72,27 @@ def build_scene(
     height: int = 180,
     speed: float = 1.0,
     fast: bool = False,
+    motion: str = "smooth",
+    angular_speed: float = HANDHELD_ANGULAR_SPEED,
 ) -> Scene:
-    """The scene of ``preset`` (or ``"bare"``) with its trajectory and camera, without writing."""
+    """The scene of ``preset`` (or ``"bare"``) with its trajectory and camera, without writing.
+
+    ``motion="smooth"``: a spline at constant speed (``speed``, ``fast``); ``"handheld"``: rotation
+    swings with a median of ``angular_speed`` deg/s and a centre moving at up to 0.3 x ``speed`` m/s."""
     if preset not in PRESETS and preset != BARE:
         raise DataError(f"unknown scene {preset!r} (expected one of: {', '.join(PRESETS)}, {BARE})")
     _validate(frames, width, height, speed, seed)
+    _validate_motion(motion, fast, angular_speed)
     spec = build_spec(preset, seed)
     scene = Scene(spec)
-    v = camera_speed(speed, fast)
     try:
-        traj = generate_trajectory(scene, frames, FPS, v, seed=(seed * 7919 + 17) & 0x7FFFFFFF)
+        if motion == "handheld":
+            traj_seed = (seed * 7919 + zlib.crc32(preset.encode())) & 0x7FFFFFFF
+            traj = generate_handheld(scene, frames, FPS, traj_seed, angular_speed,
+                                     HANDHELD_TRANSLATION_SPEED * float(speed))
+        else:
+            traj = generate_trajectory(scene, frames, FPS, camera_speed(speed, fast),
+                                       seed=(seed * 7919 + 17) & 0x7FFFFFFF)
     except TrajectoryError as e:
         raise DataError(f"scene {preset} seed {seed}: {e}; try another --seed") from None
     scene.trajectory = traj
@@ -105,6 +121,17 @@ def _validate(frames, width, height, speed, seed=0, supersample=1) -> None:
         raise DataError(f"supersample: expected at least 1 ray per pixel side, got {supersample}")
 
 
+def _validate_motion(motion: str, fast: bool, angular_speed: float) -> None:
+    if motion not in MOTIONS:
+        raise DataError(f"motion: expected one of {', '.join(MOTIONS)}, got {motion!r}")
+    if motion == "handheld" and fast:
+        raise DataError("fast: applies to the smooth motion only (with --motion handheld: "
+                        "--angular-speed, --speed)")
+    if not (np.isfinite(angular_speed) and 0 < float(angular_speed) <= 400):
+        raise DataError(f"angular_speed: expected a median angular speed in (0, 400] deg/s, "
+                        f"got {angular_speed}")
+
+
 def generate(
     preset: str,
     out: str | Path,
@@ -114,6 +141,8 @@ def generate(
     height: int = 180,
     speed: float = 1.0,
     fast: bool = False,
+    motion: str = "smooth",
+    angular_speed: float = HANDHELD_ANGULAR_SPEED,
     seed: int = 0,
     force: bool = False,
     preview: bool = False,
@@ -123,8 +152,10 @@ def generate(
     """Generate the dataset of ``preset`` into ``out`` and return its folder."""
     out = Path(out)
     _validate(frames, width, height, speed, seed, supersample)
+    _validate_motion(motion, fast, angular_speed)
     _check_out(out, force)
-    scene = build_scene(preset, seed, frames=frames, width=width, height=height, speed=speed, fast=fast)
+    scene = build_scene(preset, seed, frames=frames, width=width, height=height, speed=speed, fast=fast,
+                        motion=motion, angular_speed=angular_speed)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
@@ -135,6 +166,7 @@ def generate(
             seed=seed,
             speed=speed,
             fast=fast,
+            motion=motion,
             preview=preview,
             progress=progress,
             supersample=supersample,
@@ -153,7 +185,9 @@ def generate(
     return out
 
 
-def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, progress, supersample) -> None:
+def _write(
+    scene: Scene, root: Path, *, preset, seed, speed, fast, motion, preview, progress, supersample
+) -> None:
     from tqdm import tqdm
 
     cam = scene.camera
@@ -208,12 +242,14 @@ def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, prog
         "height": cam.height,
         "speed": float(speed),
         "fast": bool(fast),
-        "camera_speed_mps": camera_speed(speed, fast),
+        "motion_model": motion,
+        "camera_speed_mps": (camera_speed(speed, fast) if motion == "smooth"
+                             else HANDHELD_TRANSLATION_SPEED * float(speed)),
         "supersample": int(supersample),
         "bound": scene.bound,
         "room": scene.room,
         "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
-        "motion": {**motion_stats(poses), "min_distance_to_surface_m": d_min},
+        "motion": {**motion_stats(poses, FPS), "min_distance_to_surface_m": d_min},
         "scene": scene.spec,
         "trajectory": scene.trajectory.to_dict(),
     }
@@ -242,7 +278,7 @@ def load_scene(dataset_dir: str | Path) -> Scene:
         )
     cam = camera_from_config(read_scene_camera(root))
     try:
-        traj = Trajectory.from_dict(meta["trajectory"])
+        traj = trajectory_from_dict(meta["trajectory"])
         return Scene(meta["scene"], traj, cam, meta["timestamps"])
     except (KeyError, TypeError, ValueError) as e:
         raise DataError(f"{root / 'meta.json'}: malformed scene or trajectory ({e})") from None

@@ -350,9 +350,9 @@ class Scene:
 
     @classmethod
     def from_dict(cls, d: dict, camera: PinholeCamera | None = None) -> Scene:
-        from .trajectory import Trajectory
+        from .trajectory import trajectory_from_dict
 
-        traj = Trajectory.from_dict(d["trajectory"]) if d.get("trajectory") else None
+        traj = trajectory_from_dict(d["trajectory"]) if d.get("trajectory") else None
         return cls(d["scene"], traj, camera, d.get("timestamps"))
 
     # ------------------------------------------------------------------ queries
