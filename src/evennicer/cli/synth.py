@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from .common import add_output_args, emit, positive_float
+from .common import add_output_args, emit, finite_float, positive_float
+
+BLUR_EXPOSURE_MS = 20.0
 
 
 def configure(p):
@@ -29,7 +31,41 @@ def configure(p):
     p.add_argument("--supersample", type=int, default=2, help="k x k rays per pixel for anti-aliasing")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
     p.add_argument("--preview", action="store_true", help="also write preview.png (contact sheet)")
+    p.add_argument(
+        "--sensor",
+        choices=("ideal", "kinect"),
+        default="ideal",
+        help="depth sensor: ideal (exact z-depth, default) or kinect (Kinect v1 noise, disparity "
+        "steps and holes, seeded by --seed)",
+    )
+    p.add_argument(
+        "--blur",
+        action="store_true",
+        help="motion-blur the RGB frames: each the mean of renders over the exposure (depth stays at t)",
+    )
+    p.add_argument(
+        "--exposure-ms",
+        type=finite_float,
+        default=None,
+        metavar="MS",
+        help=f"exposure time of --blur in ms, more than 0 and below the 33.3 ms frame interval "
+        f"(default {BLUR_EXPOSURE_MS:g})",
+    )
     add_output_args(p)
+
+
+def blur_exposure(blur: bool, exposure_ms: float | None) -> float:
+    """The ``blur_exposure`` (s) of ``generate`` for ``--blur`` and ``--exposure-ms`` (0: no blur)."""
+    from ..errors import DataError
+
+    if not blur:
+        if exposure_ms is not None:
+            raise DataError("--exposure-ms: only applies with --blur")
+        return 0.0
+    ms = BLUR_EXPOSURE_MS if exposure_ms is None else float(exposure_ms)
+    if not ms > 0:
+        raise DataError(f"--exposure-ms: expected more than 0 ms, got {ms:g}")
+    return ms / 1000.0
 
 
 def main(args) -> int:
@@ -50,6 +86,8 @@ def main(args) -> int:
         preview=args.preview,
         progress=not (args.quiet or args.json),
         supersample=args.supersample,
+        sensor=args.sensor,
+        blur_exposure=blur_exposure(args.blur, args.exposure_ms),
     )
     meta = json.loads((out / "meta.json").read_text())
     result = {

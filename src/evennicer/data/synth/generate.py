@@ -2,14 +2,20 @@
 
 Output folder::
 
-    results/frame%06d.jpg   RGB, JPEG quality 95
-    results/depth%06d.png   uint16, metres * 6553.5
+    results/frame%06d.jpg   RGB, JPEG quality 95; with blur_exposure = e > 0 each frame is the mean of
+                            BLUR_SUBFRAMES renders spread over [t - e/2, t + e/2] (sensor.render_blurred)
+    results/depth%06d.png   uint16, metres * 6553.5: the z-depth at t (sensor="ideal"), or that depth
+                            through the Kinect v1 model (sensor="kinect", sensor.kinect_depth: noise,
+                            disparity steps, holes), seeded per frame from the dataset seed
     traj.txt                one row-major 4x4 OpenCV camera-to-world per line
     mesh.ply                ground-truth mesh with vertex colours (a union of watertight parts)
     camera.yaml             camera: (height, width, fx, fy, cx, cy, png_depth_scale); grid: bound
-    meta.json               preset, seed, generator_version, fps, timestamps, ..., scene, trajectory
+    meta.json               preset, seed, generator_version, fps, timestamps, ..., sensor,
+                            blur_exposure_s, scene, trajectory
     preview.png             (with preview=True) frames, depths and a top-down trajectory plot
 
+Ground truth (traj.txt, mesh.ply, the scene in meta.json) is the same whatever the sensor and blur;
+events re-rendered from the scene (``load_scene``) are sharp and noise-free.
 Everything is written into a temporary folder beside ``out`` and renamed at the end.
 """
 
@@ -31,6 +37,15 @@ from ...geometry import PinholeCamera
 from ..io import write_depth_png, write_replica_traj
 from .presets import BARE, PRESETS, build_spec
 from .scene import Scene
+from .sensor import (
+    SENSORS,
+    frame_rng,
+    incidence_cos,
+    kinect_depth,
+    render_blurred,
+    subframe_times,
+    triangle_normals,
+)
 from .trajectory import (
     FAST_FACTOR,
     REPLICA_SPEED,
@@ -105,6 +120,17 @@ def _validate(frames, width, height, speed, seed=0, supersample=1) -> None:
         raise DataError(f"supersample: expected at least 1 ray per pixel side, got {supersample}")
 
 
+def _validate_sensor(sensor, blur_exposure) -> None:
+    if sensor not in SENSORS:
+        raise DataError(f"sensor: expected one of {', '.join(SENSORS)}, got {sensor!r}")
+    e = float(blur_exposure)
+    if not (e == 0 or 0 < e < 1 / FPS):  # NaN fails both
+        raise DataError(
+            f"--exposure-ms: expected more than 0 and less than the frame interval "
+            f"({1000 / FPS:.1f} ms at {FPS:g} fps), got {1000 * e:g}"
+        )
+
+
 def generate(
     preset: str,
     out: str | Path,
@@ -119,10 +145,15 @@ def generate(
     preview: bool = False,
     progress: bool = True,
     supersample: int = 2,
+    sensor: str = "ideal",
+    blur_exposure: float = 0.0,
 ) -> Path:
-    """Generate the dataset of ``preset`` into ``out`` and return its folder."""
+    """Generate the dataset of ``preset`` into ``out`` and return its folder. ``sensor``: "ideal"
+    (exact depth) or "kinect" (:func:`.sensor.kinect_depth` on the written depth);
+    ``blur_exposure``: seconds (0 < e < 1/FPS) of motion blur in the RGB frames, 0 = sharp."""
     out = Path(out)
     _validate(frames, width, height, speed, seed, supersample)
+    _validate_sensor(sensor, blur_exposure)
     _check_out(out, force)
     scene = build_scene(preset, seed, frames=frames, width=width, height=height, speed=speed, fast=fast)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -138,6 +169,8 @@ def generate(
             preview=preview,
             progress=progress,
             supersample=supersample,
+            sensor=sensor,
+            blur_exposure=float(blur_exposure),
         )
         _check_out(out, force)
         if out.exists():
@@ -153,7 +186,20 @@ def generate(
     return out
 
 
-def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, progress, supersample) -> None:
+def _write(
+    scene: Scene,
+    root: Path,
+    *,
+    preset,
+    seed,
+    speed,
+    fast,
+    preview,
+    progress,
+    supersample,
+    sensor="ideal",
+    blur_exposure=0.0,
+) -> None:
     from tqdm import tqdm
 
     cam = scene.camera
@@ -162,8 +208,18 @@ def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, prog
     res = root / "results"
     res.mkdir()
 
+    normals = triangle_normals(scene.vertices, scene.triangles) if sensor == "kinect" else None
+
     def render(i: int):
-        return scene.render(poses[i], cam, supersample=supersample)
+        if blur_exposure > 0:
+            sub = scene.pose_at(subframe_times(ts[i], blur_exposure))
+            sub[len(sub) // 2] = poses[i]  # the middle sub-frame is at ts[i]: the frame's pose bits
+            rgb, depth = render_blurred(scene, sub, cam, supersample)
+        else:
+            rgb, depth = scene.render(poses[i], cam, supersample=supersample)
+        if sensor == "kinect":
+            depth = kinect_depth(depth, incidence_cos(scene, poses[i], cam, normals), cam, frame_rng(seed, i))
+        return rgb, depth
 
     # two frames in flight: the Numba kernels and NumPy release the GIL (Open3D holds it while it
     # casts), so part of the rendering overlaps the writing
@@ -210,6 +266,8 @@ def _write(scene: Scene, root: Path, *, preset, seed, speed, fast, preview, prog
         "fast": bool(fast),
         "camera_speed_mps": camera_speed(speed, fast),
         "supersample": int(supersample),
+        "sensor": sensor,
+        "blur_exposure_s": float(blur_exposure),
         "bound": scene.bound,
         "room": scene.room,
         "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
