@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
+from .suite import SYNTH_FLAGS, SYNTH_VALUES
 
 STEPS = ("synth", "events", "run", "eval")
 
@@ -73,11 +74,10 @@ def prepare_scene(task: dict) -> dict:
     synth = task.get("synth")
     if synth is not None and not (ddir / "meta.json").is_file():
         args = [synth["preset"], "--out", str(ddir), "--force", "--quiet"]
-        for k in ("frames", "width", "height", "speed", "seed"):
+        for k in SYNTH_VALUES:
             if synth.get(k) is not None:
-                args += [f"--{k}", str(synth[k])]
-        if synth.get("fast"):
-            args.append("--fast")
+                args += [f"--{k.replace('_', '-')}", str(synth[k])]
+        args += [f"--{k}" for k in SYNTH_FLAGS if synth.get(k)]
         rc, msg = _call(cmds["synth"] + ["synth"] + args, log, task.get("timeout"), task.get("threads"))
         if rc != 0:
             return {"name": task["name"], "ok": False, "error": f"synth failed (exit {rc}): {msg}",

@@ -43,7 +43,9 @@ import yaml
 from ..errors import ConfigError
 
 BUNDLED_SUITES = Path(__file__).resolve().parent.parent / "configs" / "bench"
-SYNTH_KEYS = ("preset", "frames", "width", "height", "speed", "fast", "seed")
+SYNTH_VALUES = ("frames", "width", "height", "speed", "seed", "motion", "angular_speed")  # --key value
+SYNTH_FLAGS = ("fast",)  # --key when true
+SYNTH_KEYS = ("preset", *SYNTH_VALUES, *SYNTH_FLAGS)
 
 
 @dataclasses.dataclass
