@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from evennicer.bench import expand_jobs, load_suite, run_bench, suite_from_dict
-from evennicer.bench.tables import ate_cell, table1, table2
+from evennicer.bench.tables import ate_cell, group_table, table1, table2
 from evennicer.cli.main import main as cli_main
 from evennicer.errors import ConfigError
 
@@ -30,7 +30,9 @@ step, args = sys.argv[1], sys.argv[2:]
 if step == "synth":
     sys.path.insert(0, {tests!r})
     from test_eval import make_box_dataset
-    make_box_dataset(Path(args[args.index("--out") + 1]), n=int(args[args.index("--frames") + 1]))
+    out = Path(args[args.index("--out") + 1])
+    make_box_dataset(out, n=int(args[args.index("--frames") + 1]))
+    (out / "synth_args.txt").write_text(" ".join(args))
 elif step == "events":
     d = Path(args[0]) / "events"
     d.mkdir(parents=True, exist_ok=True)
@@ -110,6 +112,20 @@ def test_bundled_suites_load_and_expand(tmp_path):
     assert rj[0].gt_mesh == "/data/Replica/cull_replica_mesh/room0.ply"
 
 
+def test_hard_suite_is_hand_held_with_four_held_out_presets(tmp_path):
+    s = load_suite("hard")
+    jobs = expand_jobs(s, tmp_path)
+    assert len(jobs) == 8 * 3 * 3  # nice tau 1 and 5, evennicer tau 5; 3 seeds
+    assert {(j.method, j.tau) for j in jobs} == {("nice", 1), ("nice", 5), ("evennicer", 5)}
+    assert set(s.held_out) == {"room2", "office1", "office3", "office4"}
+    assert {sc.name for sc in s.scenes} - set(s.held_out) == {"room0", "room1", "office0", "office2"}
+    for sc in s.scenes:
+        assert sc.synth["motion"] == "handheld" and sc.synth["sensor"] == "kinect" and sc.synth["blur"]
+        assert sc.synth["frames"] >= 150 and sc.synth["width"] >= 160 and sc.synth["height"] >= 90
+    with pytest.raises(ConfigError, match="held_out: kitchen"):
+        suite_from_dict(suite_dict(held_out=["a", "kitchen"]), "s.yaml")
+
+
 @pytest.mark.parametrize("bad,match", [
     ({"scenes": []}, "scenes"),
     ({"tau": [0]}, "tau"),
@@ -148,6 +164,22 @@ def test_table_cells_mean_and_failures():
     assert t2[1] == ["a", "m", "5", "2", "1.00", "2.00", "3.00", "90.00"]
 
 
+def test_group_table_reports_tuning_and_held_out_scenes_apart():
+    def row(sc, seed, ate, status="completed", fa=None, ev=None):
+        return {"scene": sc, "method": "m", "tau": 5, "seed": seed, "status": status, "failed_at": fa,
+                "ate_rmse_cm": ate, "rpe_trans_cm": 1.0, "rpe_rot_deg": 0.5, "seconds_per_frame": 0.8,
+                "track_s_rgbd": 0.2, "track_s_event": ev}
+    rows = [row("a", 0, 2.0, ev=0.1), row("a", 1, 4.0, ev=0.3), row("b", 0, 6.0),
+            row("c", 0, 1.0), row("c", 1, 9.0, "lost", 40)]
+    t = group_table(rows, {"tuning": ["a", "b"], "held out": ["c"]}, ["m"], [5])
+    assert t[0][:8] == ["scenes", "method", "τ", "completed", "ATE [cm]", "ATE median [cm]",
+                        "ATE per scene [cm]", "F(n)"]
+    assert t[1][:8] == ["tuning", "m", "5", "3/3", "4.00 ± 1.63", "4.00", "3.0 / 6.0", "-"]
+    assert t[1][-1] == "0.20/0.20"  # event-only frames: the mean over the runs that had them
+    assert t[2][:8] == ["held out", "m", "5", "1/2", "1.00", "1.00", "1.0", "c F(40)"]
+    assert t[2][-1] == "0.20/-"
+
+
 # ---------------------------------------------------------------- executors
 
 def _check_outputs(out: Path, n_jobs: int):
@@ -162,7 +194,9 @@ def _check_outputs(out: Path, n_jobs: int):
 
 
 def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, fake_commands):
-    d = suite_dict(scenes=suite_dict()["scenes"][:1], events_args=["--upsample", "8"])
+    scene = dict(suite_dict()["scenes"][0])
+    scene["synth"] = dict(scene["synth"], motion="handheld", angular_speed=50, sensor="kinect", blur=True)
+    d = suite_dict(scenes=[scene], events_args=["--upsample", "8"], held_out=["a"])
     d["methods"].append({"name": "broken", "config": "synthetic/tiny", "set": ["fail=yes"]})
     suite = suite_from_dict(d, "fake.yaml")
     out = tmp_path / "bench"
@@ -173,6 +207,9 @@ def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, 
     _check_outputs(out, 4)
     assert (out / "scenes" / "a" / "events" / "event_images.h5").is_file()
     assert "--upsample 8" in (out / "scenes" / "a" / "events" / "args.txt").read_text()
+    synth_args = (out / "scenes" / "a" / "synth_args.txt").read_text()
+    assert "--motion handheld --angular-speed 50 --sensor kinect" in synth_args and "--blur" in synth_args
+    assert "held out: a" in (out / "groups.md").read_text()
     st = json.loads((out / "status.json").read_text())
     assert st["a/broken/tau1/seed0"]["ok"] is False and st["a/nice/tau1/seed0"]["ok"] is True
     assert "Failed jobs" in (out / "summary.md").read_text()

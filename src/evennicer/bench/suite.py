@@ -7,6 +7,8 @@ A suite file (bundled ones under ``configs/bench/``)::
     scenes:
       - name: tiny_a
         synth: {preset: room0, frames: 12, width: 64, height: 48, seed: 0}   # made if missing
+                                  # (any `evennicer synth` option: motion, angular_speed, sensor,
+                                  # blur, exposure_ms, speed, fast)
       - name: room0
         path: "{root}/room0"      # an existing dataset instead
         dataset: replica          # reader (default synthetic)
@@ -28,6 +30,7 @@ A suite file (bundled ones under ``configs/bench/``)::
     eval_set: []                  # overrides for every `evennicer eval`
     eval_args: ["--no-render"]    # extra `evennicer eval` arguments
     events_args: []               # extra `evennicer events` arguments (e.g. ["--upsample", "8"])
+    held_out: []                  # scenes no default was chosen on: the tables report them apart
 
 Every run gets ``data.path``, ``data.dataset``, ``events.rgbd_every=tau`` and ``seed`` set.
 """
@@ -43,8 +46,9 @@ import yaml
 from ..errors import ConfigError
 
 BUNDLED_SUITES = Path(__file__).resolve().parent.parent / "configs" / "bench"
-SYNTH_VALUES = ("frames", "width", "height", "speed", "seed", "motion", "angular_speed")  # --key value
-SYNTH_FLAGS = ("fast",)  # --key when true
+SYNTH_VALUES = ("frames", "width", "height", "speed", "seed", "motion", "angular_speed", "sensor",
+                "exposure_ms")
+SYNTH_FLAGS = ("fast", "blur")  # `evennicer synth --key` when true; the others are --key value
 SYNTH_KEYS = ("preset", *SYNTH_VALUES, *SYNTH_FLAGS)
 
 
@@ -83,6 +87,7 @@ class Suite:
     root: str | None = None
     source: str = "<dict>"
     description: str = ""
+    held_out: list[str] = dataclasses.field(default_factory=list)  # scenes no default was chosen on
 
 
 @dataclasses.dataclass
@@ -150,7 +155,7 @@ def _check_keys(src: str, key: str, d: Any, allowed: tuple) -> dict:
 def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
     src = source
     d = _check_keys(src, "suite", data, ("name", "description", "root", "scenes", "methods", "tau", "seeds",
-                                          "set", "eval_set", "eval_args", "events_args"))
+                                          "set", "eval_set", "eval_args", "events_args", "held_out"))
     scenes = []
     raw_scenes = d.get("scenes")
     if not isinstance(raw_scenes, list) or not raw_scenes:
@@ -201,11 +206,15 @@ def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
         raise ConfigError(f"{src}: tau: expected a non-empty list of integers >= 1, got {taus}")
     if not seeds:
         raise ConfigError(f"{src}: seeds: expected a non-empty list of integers")
+    held_out = _list(src, "held_out", d.get("held_out"), str)
+    unknown = [h for h in held_out if h not in {sc.name for sc in scenes}]
+    if unknown:
+        raise ConfigError(f"{src}: held_out: {', '.join(unknown)}: not a scene of this suite")
     return Suite(_str(src, "name", d.get("name")), scenes, methods, taus, seeds,
                  _list(src, "set", d.get("set"), str), _list(src, "eval_set", d.get("eval_set"), str),
                  _list(src, "eval_args", d.get("eval_args"), str),
                  _list(src, "events_args", d.get("events_args"), str), d.get("root"), source,
-                 str(d.get("description", "")))
+                 str(d.get("description", "")), held_out)
 
 
 def load_suite(path: str | Path) -> Suite:

@@ -21,7 +21,7 @@ from ..runs import atomic_path, atomic_write_text
 COLUMNS = ("scene", "method", "tau", "seed", "status", "failed_at", "frames_processed", "frames_total",
            "ate_rmse_cm", "ate_unaligned_rmse_cm", "depth_l1_cm", "accuracy_cm", "completion_cm",
            "completion_ratio_pct", "psnr", "ssim", "rpe_trans_cm", "rpe_rot_deg", "seconds_per_frame",
-           "run_dir")
+           "track_s_rgbd", "track_s_event", "run_dir")
 MAP_KEYS = (("depth_l1_cm", "Depth L1 [cm]"), ("accuracy_cm", "Acc. [cm]"), ("completion_cm", "Comp. [cm]"),
             ("completion_ratio_pct", "Comp. ratio [%]"))
 
@@ -39,6 +39,7 @@ def row_from_metrics(job: dict, metrics: dict) -> dict:
         "completion_cm": m.get("completion_cm"), "completion_ratio_pct": m.get("completion_ratio_pct"),
         "psnr": r.get("psnr"), "ssim": r.get("ssim"), "rpe_trans_cm": rp.get("trans_rmse_cm"),
         "rpe_rot_deg": rp.get("rot_rmse_deg"), "seconds_per_frame": metrics.get("seconds_per_frame"),
+        "track_s_rgbd": metrics.get("track_s_rgbd"), "track_s_event": metrics.get("track_s_event"),
         "run_dir": job["run_dir"],
     }
 
@@ -126,7 +127,7 @@ def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[i
     completed share and F(n) of the others, RPE (translation cm, rotation deg) and s/frame, all
     runs (mean ± std)."""
     out = [["scene", "method", "τ", "completed", "ATE [cm]", "ATE median [cm]", "F(n)",
-            "RPE [cm]", "RPE [deg]", "s/frame"]]
+            "RPE [cm]", "RPE [deg]", "s/frame", "track s: RGB-D / event-only"]]
     for sc in scenes:
         for me in methods:
             for tau in taus:
@@ -139,10 +140,45 @@ def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[i
 
                 def vals(k, rs=sel):
                     return [r[k] for r in rs if r.get(k) is not None]
+                tr = "/".join(f"{np.mean(vals(k)):.2f}" if vals(k) else "-"
+                              for k in ("track_s_rgbd", "track_s_event"))
                 out.append([sc, me, str(tau), f"{len(ok)}/{len(sel)}", _mean_std(ate),
                             f"{np.median(ate):.2f}" if ate else "-", fails,
                             _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
-                            _mean_std(vals("seconds_per_frame"))])
+                            _mean_std(vals("seconds_per_frame")), tr])
+    return out
+
+
+def group_table(rows: list[dict], groups: dict[str, list[str]], methods: list[str],
+                taus: list[int]) -> list[list[str]]:
+    """Per scene group (e.g. the scenes defaults were chosen on, and the held-out ones), method and
+    tau, over every run of the group's scenes: completed share, ATE mean ± std and median
+    (completed runs), the per-scene mean ATEs, F(n) of the others, RPE, s/frame, and the mean
+    tracking seconds of an RGB-D and of an event-only frame."""
+    out = [["scenes", "method", "τ", "completed", "ATE [cm]", "ATE median [cm]", "ATE per scene [cm]", "F(n)",
+            "RPE [cm]", "RPE [deg]", "s/frame", "track s: RGB-D / event-only"]]
+    for gname, scenes in groups.items():
+        for me in methods:
+            for tau in taus:
+                sel = [r for r in rows if r["scene"] in scenes and r["method"] == me and r["tau"] == tau]
+                if not sel:
+                    continue
+                ok = [r for r in sel if _ok(r) and r["ate_rmse_cm"] is not None]
+                ate = [r["ate_rmse_cm"] for r in ok]
+                per = []
+                for sc in scenes:
+                    v = [r["ate_rmse_cm"] for r in ok if r["scene"] == sc]
+                    per.append(f"{np.mean(v):.1f}" if v else "-")
+                fails = ", ".join(f"{r['scene']} F({r['failed_at']})" for r in sel if not _ok(r)) or "-"
+
+                def vals(k, rs=sel):
+                    return [r[k] for r in rs if r.get(k) is not None]
+                tr = "/".join(f"{np.mean(vals(k)):.2f}" if vals(k) else "-"
+                              for k in ("track_s_rgbd", "track_s_event"))
+                out.append([gname, me, str(tau), f"{len(ok)}/{len(sel)}", _mean_std(ate),
+                            f"{np.median(ate):.2f}" if ate else "-", " / ".join(per), fails,
+                            _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
+                            _mean_std(vals("seconds_per_frame")), tr])
     return out
 
 
@@ -198,8 +234,10 @@ def success_chart(path: Path, rates: dict[str, list[float | None]], taus: list[i
 
 
 def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods: list[str], taus: list[int],
-                  title: str = "", failed: list[dict] | None = None) -> dict[str, Path]:
-    """results.csv, table1.md/.csv, table2.md/.csv, success_rate.png, summary.md in ``bench_dir``."""
+                  title: str = "", failed: list[dict] | None = None,
+                  held_out: list[str] | None = None) -> dict[str, Path]:
+    """results.csv, table1-3.md/.csv, success_rate.png, summary.md in ``bench_dir``; with
+    ``held_out`` scenes also groups.md/.csv (:func:`group_table`: the other scenes, then those)."""
     bench_dir = Path(bench_dir)
     t1, t2 = table1(rows, scenes, methods, taus), table2(rows, scenes, methods, taus)
     t3 = table3(rows, scenes, methods, taus)
@@ -210,11 +248,21 @@ def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods:
                        ("table3.md", markdown(t3)), ("table3.csv", to_csv(t3))):
         atomic_write_text(bench_dir / name, text)
         files[name] = bench_dir / name
+    groups_md = []
+    if held_out:
+        groups = {"tuning: " + ", ".join(sc for sc in scenes if sc not in held_out):
+                  [sc for sc in scenes if sc not in held_out],
+                  "held out: " + ", ".join(held_out): list(held_out)}
+        tg = group_table(rows, groups, methods, taus)
+        for name, text in (("groups.md", markdown(tg)), ("groups.csv", to_csv(tg))):
+            atomic_write_text(bench_dir / name, text)
+            files[name] = bench_dir / name
+        groups_md = ["## Scene groups: defaults chosen on the first, the second held out", "", markdown(tg)]
     rates = success_rates(rows, methods, taus)
     files["success_rate.png"] = success_chart(bench_dir / "success_rate.png", rates, taus, title)
     summary = [f"# Benchmark {title}", "", "## Table 1: ATE RMSE [cm] (F(n): lost track after n frames)", "",
                markdown(t1), "## Table 2: mapping (completed runs, mean over seeds)", "", markdown(t2),
-               "## Table 3: tracking per run (mean ± std over seeds)", "", markdown(t3),
+               "## Table 3: tracking per run (mean ± std over seeds)", "", markdown(t3), *groups_md,
                "![success rate](success_rate.png)", ""]
     if failed:
         summary += ["## Failed jobs", ""] + [f"- `{f['id']}`: {f['error']}" for f in failed] + [""]

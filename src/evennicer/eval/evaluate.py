@@ -311,6 +311,7 @@ def evaluate_run(run_dir: str | Path, ecfg: EvalConfig | None = None, *, gt: str
         "failed_at": failed_at, "method": s.get("method"), "tau": s.get("tau"),
         "frames_total": s.get("frames_total"), "frames_processed": s.get("frames_processed", len(run.est)),
         "seconds_per_frame": s.get("seconds_per_frame"),
+        "track_s_rgbd": s.get("track_s_rgbd"), "track_s_event": s.get("track_s_event"),
     }
     a = ate_summary(run.est, gt_poses, run.timestamps)
     res["ate_rmse_cm"] = a["aligned"]["rmse_cm"]

@@ -224,7 +224,15 @@ def loss_jump_warning(records: list[dict], loss: float, min_frames: int = 5) -> 
             "RGB-D frames (the tracking may be failing)")
 
 
-FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays")
+FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays",
+                 "track_s")
+
+
+def mean_track_seconds(records: list[dict], rgbd: bool) -> float | None:
+    """Mean tracking seconds (initial guess + tracker) over the frames.csv ``records`` of RGB-D
+    (``rgbd``) or event-only frames, frame 0 left out; None when there is none."""
+    v = [r["track_s"] for r in records if r.get("track_s") is not None and bool(r["rgbd"]) == rgbd]
+    return round(float(np.mean(v)), 4) if v else None
 
 
 def write_frames_csv(path: Path, records: list[dict]) -> None:
@@ -396,6 +404,7 @@ class SLAM:
                 for term in self.terms:  # lets a term start its state (no loss is evaluated)
                     term.begin_frame(frame, c2w, ReferenceFrame(-1, None, None, c2w), rgbd, 0)
         else:
+            t_track = time.perf_counter()
             init = self._initial_guess()
             ref = self._reference()
             for term in self.terms:
@@ -408,6 +417,7 @@ class SLAM:
             res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
                                      iters=iters, lr=lr, trans_lr_factor=tf, best_pose=best_pose)
+            record["track_s"] = time.perf_counter() - t_track
             self.last_loss = res.loss
             if iters > 0 and res.iters > 0:
                 s.tracked += 1
@@ -554,6 +564,8 @@ class SLAM:
             "fail_reason": s.fail_reason or None,
             "seconds": round(s.seconds, 3),
             "seconds_per_frame": round(s.seconds / max(n, 1), 4),
+            "track_s_rgbd": mean_track_seconds(s.records, True),
+            "track_s_event": mean_track_seconds(s.records, False),
             "method": method_name(self.cfg),
             "tau": self.cfg.events.rgbd_every,
             "baseline": None if self.cfg.events.enabled or self.cfg.events.rgbd_every == 1
