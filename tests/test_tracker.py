@@ -214,3 +214,33 @@ def test_tracker_leaves_no_grad_on_model_parameters():
     assert res.iters == 2
     assert all(p.grad is None for p in model.parameters())
     assert all(p.requires_grad for p in model.parameters())  # flags restored
+
+
+def test_lm_steps_cut_a_rotation_error_adam_leaves_in_as_many_iterations():
+    """tracking.lm_iters: LM on the RGB-D residuals (fixed rays, fixed depth normalisation)
+    takes a 4 degree / 4 cm offset on the exact toy scene below 1 degree of rotation in 3 steps;
+    Adam at NICE-SLAM's lr moves the pose by about lr per iteration, so 8 iterations leave most
+    of it. The translation is not asserted: on this 64x48 toy the fixed rays' samples (placed
+    around the measured depth) bias it, and LM moves it further than Adam does."""
+    from evennicer.geometry import rotation_angle_deg, so3_exp
+
+    model = slam_toy.AnalyticScene()
+    ds = slam_toy.ToyDataset(3)
+    f = ds[1]
+    init = f.c2w.copy()
+    init[:3, :3] = init[:3, :3] @ so3_exp(torch.tensor([0.0, np.radians(4.0), 0.0])).double().numpy()
+    init[:3, 3] += [0.03, -0.02, 0.02]
+
+    def rot_err(T):
+        return rotation_angle_deg(T[:3, :3].T @ f.c2w[:3, :3])
+
+    base = ("tracking.pixels=150", "tracking.handle_dynamic=false")
+    cfg = cfg_for(*base, "tracking.lm_iters=3")
+    lm = Tracker(cfg.tracking, cfg.rendering, ds.camera, CPU, seed=1).track(
+        model, f.rgb, f.depth, init, iters=8)
+    adam = Tracker(cfg_for(*base).tracking, cfg.rendering, ds.camera, CPU, seed=1).track(
+        model, f.rgb, f.depth, init, iters=8)
+    assert rot_err(lm.c2w) < 1.0 and rot_err(adam.c2w) > 2.5, (rot_err(lm.c2w), rot_err(adam.c2w))
+    tr = Tracker(cfg.tracking, cfg.rendering, ds.camera, CPU, seed=1)
+    no_depth = tr.lm_refine(model, f.rgb, np.zeros_like(f.depth), init, 3)
+    np.testing.assert_array_equal(no_depth, init)  # nothing to measure: the guess is kept

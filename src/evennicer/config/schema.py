@@ -119,6 +119,8 @@ class TrackingConfig:
     iters: int = opt(10, lo=0, doc="optimisation iterations per frame")
     pixels: int = opt(200, lo=1, doc="rays sampled per iteration")
     lr: float = opt(0.001, positive=True, doc="pose learning rate (Adam)")
+    lm_iters: int = opt(0, lo=0, doc="Levenberg-Marquardt steps on the RGB-D residuals before Adam "
+                                     "(RGB-D frames; 0 = Adam only)")
     rot_lr_factor: float = opt(1.0, lo=0.0, doc="rotation lr = lr * factor (NICE seperate_LR: 0.2)")
     ignore_edge_w: int = opt(20, lo=0, doc="pixels left out at the left/right border")
     ignore_edge_h: int = opt(20, lo=0, doc="pixels left out at the top/bottom border")

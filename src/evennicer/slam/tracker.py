@@ -188,6 +188,11 @@ def _model_params(model) -> list[torch.Tensor]:
     return model_all_params(model)
 
 
+COLOR_SIGMA = 0.1  # colour error (0-1 scale) that weighs like one depth standard deviation in LM
+LM_ROBUST = 2.0  # Cauchy scale of the LM residuals (in those units); without it Kinect depth's
+# holes and edges lost hand-held room0 at frame 10 (docs/benchmarks.md, "Hard motion")
+
+
 class Tracker:
     """Per-frame pose optimisation against the current (frozen) map."""
 
@@ -235,6 +240,58 @@ class Tracker:
 
         return f
 
+    def rgbd_residual_fn(self, model, rgb: np.ndarray, depth: np.ndarray, init_c2w: np.ndarray):
+        """A residual function ``r(c2w (4, 4)) -> (4 M,)`` on one fixed draw of pixels (the same
+        rays for every pose, so finite differences see only the pose), or None when no ray has
+        valid depth inside the bound at ``init_c2w``: the depth errors in units of the rendered
+        depth's standard deviation at ``init_c2w`` (fixed: NICE-SLAM's normalisation, held still
+        so the problem is least squares) and sqrt(w_color) x the colour errors / COLOR_SIGMA."""
+        from .render import ray_box_exit, render_rays
+
+        cfg = self.cfg
+        dev = self.device
+        h, w = depth.shape
+        u, v = sample_pixels(h, w, cfg.pixels, cfg.ignore_edge_h, cfg.ignore_edge_w, self.gen)
+        flat = (v * w + u).to(dev)
+        uf, vf = u.to(dev).float(), v.to(dev).float()
+        gd = torch.as_tensor(depth, dtype=torch.float32, device=dev).reshape(-1)[flat]
+        gc = torch.as_tensor(rgb, dtype=torch.float32, device=dev).reshape(-1, 3)[flat]
+        bound = torch.as_tensor(np.asarray(torch.as_tensor(model.bound).cpu()), dtype=torch.float32,
+                                device=dev).reshape(3, 2)
+        c0 = torch.as_tensor(init_c2w, dtype=torch.float32, device=dev)
+        with torch.no_grad():
+            o, d = camera_rays(self.camera, c0, uf, vf)
+            keep = (gd > 0) & (ray_box_exit(o, d, bound) > gd)
+            if not bool(keep.any()):
+                return None
+            uf, vf, gd, gc = uf[keep], vf[keep], gd[keep], gc[keep]
+            out = render_rays(model, o[keep], d[keep], gd, self.render_cfg, stage="color")
+            inv_sd = 1.0 / torch.sqrt(out.depth_var + 1e-10)
+        wc = float(np.sqrt(cfg.w_color)) / COLOR_SIGMA
+
+        def r(c2w: torch.Tensor) -> torch.Tensor:
+            o, d = camera_rays(self.camera, c2w, uf, vf)
+            out = render_rays(model, o, d, gd, self.render_cfg, stage="color")
+            return torch.cat([(gd - out.depth) * inv_sd, wc * (gc - out.rgb).reshape(-1)])
+
+        return r
+
+    def lm_refine(self, model, rgb: np.ndarray, depth: np.ndarray, init_c2w: np.ndarray,
+                  iters: int) -> np.ndarray:
+        """``iters`` Levenberg-Marquardt steps (slam/solver.py, 6-DoF, Cauchy weights) on
+        :meth:`rgbd_residual_fn` from ``init_c2w`` (4, 4); returns the pose (4, 4) float64
+        (``init_c2w`` when there is no ray to measure or no step lowered the cost)."""
+        from .solver import lm_pose
+
+        with frozen(model):
+            r = self.rgbd_residual_fn(model, rgb, depth, init_c2w)
+            if r is None:
+                return np.array(init_c2w, dtype=np.float64)
+            c0 = torch.as_tensor(init_c2w, dtype=torch.float32, device=self.device)
+            res = lm_pose(r, c0, iters, rotation_only=False, robust=LM_ROBUST)
+        T = res.c2w.detach().cpu().double().numpy()
+        return T if np.isfinite(T).all() else np.array(init_c2w, dtype=np.float64)
+
     # ------------------------------------------------------------------ tracking
     def track(self, model, rgb: np.ndarray | None, depth: np.ndarray | None,
               init_c2w: np.ndarray, extra_terms: list[TrackerTerm] | None = None,
@@ -251,6 +308,8 @@ class Tracker:
         if not rgbd and not extra_terms:
             return TrackResult(np.array(init_c2w, dtype=np.float64), float("nan"), float("nan"),
                                0, iters=0)
+        if rgbd and self.cfg.lm_iters > 0:
+            init_c2w = self.lm_refine(model, rgb, depth, init_c2w, self.cfg.lm_iters)
         with frozen(model):
             rgbd_f = self.rgbd_loss_fn(model, rgb, depth) if rgbd else None
             return self._optimise(init_c2w, rgbd_f, extra_terms, n_iters,
