@@ -1,6 +1,8 @@
 """``evennicer demo``: the whole pipeline on one synthetic scene, in a few minutes on a CPU.
 
-1. generate the default synthetic scene (cached under ``--cache``) and simulate its events;
+1. generate the default synthetic scene (cached under ``--cache``) and simulate its events: room0
+   with hand-held motion (``synth --motion handheld --sensor kinect --blur``: the view swings at
+   70 deg/s median, Kinect v1 depth, 20 ms motion blur), the case EvenNICER exists for;
 2. run NICE-SLAM with every frame RGB-D (τ = 1), NICE-SLAM with RGB-D every 5th frame (τ = 5), and
    EvenNICER-SLAM at τ = 5 (events every frame);
 3. evaluate the three runs and print one table (ATE, F(n), completion ratio, seconds), and write
@@ -26,8 +28,10 @@ from .common import add_output_args, emit
 # a few minutes on 2 CPU cores (docs/benchmarks.md, "Demo").
 SIZES = {
     "default": {
-        "synth": {"preset": "room0", "frames": 40, "width": 160, "height": 90, "seed": 0, "speed": 2.0},
-        "config": "synthetic/demo",
+        "synth": {"preset": "room0", "frames": 40, "width": 160, "height": 90, "seed": 0,
+                  "motion": "handheld", "sensor": "kinect", "blur": True},
+        "config": "synthetic/handheld",
+        "config_events": "synthetic/evennicer_handheld",
         # ESIM at 8 fixed sub-frames per interval instead of adaptive sampling: several times cheaper
         "events_args": ["--upsample", "8"],
     },
@@ -75,7 +79,13 @@ def cache_dir(arg: str | None) -> Path:
 
 
 def scene_name(s: dict, events_args: list[str] | None = None) -> str:
-    name = f"{s['preset']}_{s['width']}x{s['height']}_{s['frames']}f_speed{s['speed']}_seed{s['seed']}"
+    """The cache folder name of the synth options ``s`` (and the events' extra arguments)."""
+    name = f"{s['preset']}_{s['width']}x{s['height']}_{s['frames']}f"
+    if s.get("motion", "smooth") == "smooth":
+        name += f"_speed{s['speed']}"
+    else:
+        name += f"_{s['motion']}_{s.get('sensor', 'ideal')}" + ("_blur" if s.get("blur") else "")
+    name += f"_seed{s['seed']}"
     return name + ("_" + "".join(a.strip("-") for a in events_args) if events_args else "")
 
 
@@ -88,6 +98,8 @@ def main(args) -> int:
     size = "tiny" if args.tiny else "default"
     spec = SIZES[size]
     run_cfg = load_config(spec["config"], args.overrides)  # fails early, in one line, on a bad --set
+    if "config_events" in spec:
+        load_config(spec["config_events"], args.overrides)
     viz_dir = Path(args.viz_save) if args.viz_save else None
     if args.viz or viz_dir is not None:
         from ..eval.viewer import import_rerun, require_display
@@ -129,7 +141,8 @@ def main(args) -> int:
         overrides = [f"data.path={ddir}", "data.dataset=synthetic", f"events.rgbd_every={tau}",
                      "mapping.every_frame=5", *spec.get("set", []),
                      f"events.enabled={'true' if events else 'false'}"] + list(args.overrides)
-        job = {"run_dir": str(rd), "config": spec["config"], "overrides": overrides,
+        config = spec.get("config_events", spec["config"]) if events else spec["config"]
+        job = {"run_dir": str(rd), "config": config, "overrides": overrides,
                "eval_args": [], "eval_overrides": EVAL_SET[size],
                "run_args": ["--viz"] if args.viz else
                ["--viz-save", str(viz_dir / f"{rd.name}.rrd")] if viz_dir is not None else []}

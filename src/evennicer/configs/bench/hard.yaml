@@ -3,19 +3,20 @@
 # 20 ms motion blur; 160x90, 150 frames (5 s); events by ESIM on 8 sharp sub-frame renders per
 # frame interval. NICE-SLAM at tau 1 and 5 (constant speed) against EvenNICER at tau 5, 3 seeds:
 # 72 runs. Defaults were chosen on room0, room1, office0, office2 only; the tables report the
-# other four apart (held_out). Eval: ATE and RPE only (--no-mesh --no-render) to fit the time.
+# other four apart (held_out), and they run first, so that a sweep cut short still reports them.
+# Eval: ATE and RPE only (--no-mesh --no-render) to fit the time.
 # `evennicer bench hard --jobs 2`; its table and time: docs/benchmarks.md, "Hard motion".
 name: hard
 description: 8 hand-held synthetic presets (160x90, 150 frames, Kinect depth, blur) x {nice tau 1, 5; evennicer tau 5} x 3 seeds
 scenes:
-  - {name: room0, synth: {preset: room0, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
-  - {name: room1, synth: {preset: room1, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
-  - {name: office0, synth: {preset: office0, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
-  - {name: office2, synth: {preset: office2, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
   - {name: room2, synth: {preset: room2, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
   - {name: office1, synth: {preset: office1, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
   - {name: office3, synth: {preset: office3, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
   - {name: office4, synth: {preset: office4, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
+  - {name: room0, synth: {preset: room0, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
+  - {name: room1, synth: {preset: room1, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
+  - {name: office0, synth: {preset: office0, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
+  - {name: office2, synth: {preset: office2, frames: 150, width: 160, height: 90, motion: handheld, sensor: kinect, blur: true, seed: 0}}
 held_out: [room2, office1, office3, office4]
 methods:
   - name: nice
