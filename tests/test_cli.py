@@ -114,3 +114,13 @@ def test_demo_tiny_end_to_end(tmp_path):
     # a second call reuses the cached scene and the finished runs
     r2 = cli("demo", "--tiny", "--out", str(out), "--cache", str(tmp_path / "cache"), "--json")
     assert json.loads(r2.stdout)["rows"] == res["rows"]
+
+
+def test_demo_cache_names_tell_the_motion_and_sensor_apart():
+    from evennicer.cli.demo import SIZES, scene_name
+
+    smooth = {"preset": "room0", "frames": 16, "width": 64, "height": 48, "seed": 0, "speed": 2.0}
+    assert scene_name(smooth) == "room0_64x48_16f_speed2.0_seed0"
+    hh = SIZES["default"]["synth"]
+    assert scene_name(hh, ["--upsample", "8"]) == "room0_160x90_40f_handheld_kinect_blur_seed0_upsample8"
+    assert scene_name(dict(hh, blur=False, sensor="ideal")) == "room0_160x90_40f_handheld_ideal_seed0"
