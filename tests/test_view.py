@@ -287,7 +287,12 @@ def test_view_web_serves_the_viewer_until_interrupted(tiny):
         assert "<html" in page.lower()
     finally:
         p.send_signal(signal.SIGINT)
-        rc = p.wait(timeout=30)
+        try:
+            rc = p.wait(timeout=60)  # a loaded 2-core machine took more than 30 s
+        except subprocess.TimeoutExpired:
+            p.kill()  # no server left behind when the test fails
+            p.wait()
+            raise
     assert rc == 0, p.stderr.read()[-2000:]
 
 

@@ -122,6 +122,20 @@ def _mean_std(vals: list[float], nd: int = 2) -> str:
     return f"{np.mean(vals):.{nd}f}" + (f" ± {np.std(vals):.{nd}f}" if len(vals) > 1 else "")
 
 
+def _run_cells(sel: list[dict]) -> list[str]:
+    """Cells over runs ``sel``: completed / all, ATE mean ± std and median (completed runs), RPE
+    cm and deg, s/frame (mean ± std), tracking seconds of an RGB-D / event-only frame (means)."""
+    ok = [r for r in sel if _ok(r) and r["ate_rmse_cm"] is not None]
+    ate = [r["ate_rmse_cm"] for r in ok]
+
+    def vals(k):
+        return [r[k] for r in sel if r.get(k) is not None]
+    tr = "/".join(f"{np.mean(vals(k)):.2f}" if vals(k) else "-" for k in ("track_s_rgbd", "track_s_event"))
+    return [f"{sum(map(_ok, sel))}/{len(sel)}", _mean_std(ate), f"{np.median(ate):.2f}" if ate else "-",
+            _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
+            _mean_std(vals("seconds_per_frame")), tr]
+
+
 def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[int]) -> list[list[str]]:
     """Per scene, method and tau over seeds: ATE mean ± std and median (completed runs), the
     completed share and F(n) of the others, RPE (translation cm, rotation deg) and s/frame, all
@@ -134,18 +148,9 @@ def table3(rows: list[dict], scenes: list[str], methods: list[str], taus: list[i
                 sel = [r for r in rows if r["scene"] == sc and r["method"] == me and r["tau"] == tau]
                 if not sel:
                     continue
-                ok = [r for r in sel if _ok(r)]
-                ate = [r["ate_rmse_cm"] for r in ok if r["ate_rmse_cm"] is not None]
                 fails = ", ".join(f"F({r['failed_at']})" for r in sel if not _ok(r)) or "-"
-
-                def vals(k, rs=sel):
-                    return [r[k] for r in rs if r.get(k) is not None]
-                tr = "/".join(f"{np.mean(vals(k)):.2f}" if vals(k) else "-"
-                              for k in ("track_s_rgbd", "track_s_event"))
-                out.append([sc, me, str(tau), f"{len(ok)}/{len(sel)}", _mean_std(ate),
-                            f"{np.median(ate):.2f}" if ate else "-", fails,
-                            _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
-                            _mean_std(vals("seconds_per_frame")), tr])
+                c = _run_cells(sel)
+                out.append([sc, me, str(tau), *c[:3], fails, *c[3:]])
     return out
 
 
@@ -164,21 +169,13 @@ def group_table(rows: list[dict], groups: dict[str, list[str]], methods: list[st
                 if not sel:
                     continue
                 ok = [r for r in sel if _ok(r) and r["ate_rmse_cm"] is not None]
-                ate = [r["ate_rmse_cm"] for r in ok]
                 per = []
                 for sc in scenes:
                     v = [r["ate_rmse_cm"] for r in ok if r["scene"] == sc]
                     per.append(f"{np.mean(v):.1f}" if v else "-")
                 fails = ", ".join(f"{r['scene']} F({r['failed_at']})" for r in sel if not _ok(r)) or "-"
-
-                def vals(k, rs=sel):
-                    return [r[k] for r in rs if r.get(k) is not None]
-                tr = "/".join(f"{np.mean(vals(k)):.2f}" if vals(k) else "-"
-                              for k in ("track_s_rgbd", "track_s_event"))
-                out.append([gname, me, str(tau), f"{len(ok)}/{len(sel)}", _mean_std(ate),
-                            f"{np.median(ate):.2f}" if ate else "-", " / ".join(per), fails,
-                            _mean_std(vals("rpe_trans_cm")), _mean_std(vals("rpe_rot_deg")),
-                            _mean_std(vals("seconds_per_frame")), tr])
+                c = _run_cells(sel)
+                out.append([gname, me, str(tau), *c[:3], " / ".join(per), fails, *c[3:]])
     return out
 
 

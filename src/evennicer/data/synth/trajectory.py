@@ -203,6 +203,16 @@ def _attempt(scene, rng, length: float, clearance: float) -> tuple[np.ndarray, n
     return wps, np.asarray(tg)
 
 
+def path_is_clear(scene, centres: np.ndarray, clearance: float) -> bool:
+    """Whether camera centres (N, 3) keep ``clearance`` m from every surface, outside every object
+    and inside the room."""
+    return not (
+        scene.distance(centres).min() < clearance
+        or scene.inside_objects(centres).any()
+        or scene.outside_room(centres, clearance).any()
+    )
+
+
 def generate_trajectory(
     scene,
     n_frames: int,
@@ -240,11 +250,7 @@ def generate_trajectory(
         traj = Trajectory(times, P(u_k), G(u_k), _jitter(rng))
         tq = np.linspace(0.0, duration, max(4 * n_frames, 50))
         c = traj.centres(tq)
-        if (
-            scene.distance(c).min() < clearance
-            or scene.inside_objects(c).any()
-            or scene.outside_room(c, clearance).any()
-        ):
+        if not path_is_clear(scene, c, clearance):
             last_err = "camera came closer than the clearance"
             continue
         if n_frames > 5:  # no cusps: 5 frames apart the camera is >= 60 % of the arc length away
@@ -466,12 +472,7 @@ def generate_handheld(
         if traj is None:
             last_err = f"no swing reached a 90th percentile of {p90:g} deg/s"
             continue
-        c = traj.centres(ts)
-        if (
-            scene.distance(c).min() < clearance
-            or scene.inside_objects(c).any()
-            or scene.outside_room(c, clearance).any()
-        ):
+        if not path_is_clear(scene, traj.centres(ts), clearance):
             last_err = "camera came closer than the clearance"
             continue
         poses = traj.pose_at(ts)
