@@ -265,16 +265,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_view_web_serves_the_viewer_until_interrupted(tiny):
+def test_view_web_serves_the_viewer_until_interrupted(tiny, tmp_path):
     import os
     import signal
     import time
     import urllib.request
 
     web, grpc = _free_port(), _free_port()
+    err = open(tmp_path / "view.stderr", "w+")  # a file: a pipe nobody reads can fill and block the server
     p = subprocess.Popen([sys.executable, "-m", "evennicer", "view", str(tiny["run"]), "--web", "--no-maps",
                           "--web-port", str(web), "--grpc-port", str(grpc)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         stdout=subprocess.PIPE, stderr=err, text=True,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         first = p.stdout.readline()
@@ -293,7 +294,11 @@ def test_view_web_serves_the_viewer_until_interrupted(tiny):
             p.kill()  # no server left behind when the test fails
             p.wait()
             raise
-    assert rc == 0, p.stderr.read()[-2000:]
+        finally:
+            err.seek(0)
+            tail = err.read()[-2000:]
+            err.close()
+    assert rc == 0, tail
 
 
 def test_run_resume_viz_save_starts_with_the_frames_done_before(tiny, tmp_path):
