@@ -211,6 +211,11 @@ class Tracker:
         self.gen.set_state(s["gen"])
 
     # ------------------------------------------------------------------ losses
+    def _bound(self, model) -> torch.Tensor:
+        """The model's bound (3, 2) float32 on the tracker's device."""
+        return torch.as_tensor(np.asarray(torch.as_tensor(model.bound).cpu()), dtype=torch.float32,
+                               device=self.device).reshape(3, 2)
+
     def rgbd_loss_fn(self, model, rgb: np.ndarray, depth: np.ndarray):
         """A closure ``f(c2w (4, 4)) -> LossOut`` on fresh random pixels of this frame."""
         from .render import ray_box_exit, render_rays
@@ -220,8 +225,7 @@ class Tracker:
         h, w = depth.shape
         rgb_t = torch.as_tensor(rgb, dtype=torch.float32, device=dev).reshape(-1, 3)
         depth_t = torch.as_tensor(depth, dtype=torch.float32, device=dev).reshape(-1)
-        bound = torch.as_tensor(np.asarray(torch.as_tensor(model.bound).cpu()), dtype=torch.float32,
-                                device=dev).reshape(3, 2)
+        bound = self._bound(model)
 
         def f(c2w: torch.Tensor):
             u, v = sample_pixels(h, w, cfg.pixels, cfg.ignore_edge_h, cfg.ignore_edge_w, self.gen)
@@ -256,8 +260,7 @@ class Tracker:
         uf, vf = u.to(dev).float(), v.to(dev).float()
         gd = torch.as_tensor(depth, dtype=torch.float32, device=dev).reshape(-1)[flat]
         gc = torch.as_tensor(rgb, dtype=torch.float32, device=dev).reshape(-1, 3)[flat]
-        bound = torch.as_tensor(np.asarray(torch.as_tensor(model.bound).cpu()), dtype=torch.float32,
-                                device=dev).reshape(3, 2)
+        bound = self._bound(model)
         c0 = torch.as_tensor(init_c2w, dtype=torch.float32, device=dev)
         with torch.no_grad():
             o, d = camera_rays(self.camera, c0, uf, vf)

@@ -435,7 +435,7 @@ def generate_handheld(
     rng = np.random.default_rng(seed)
     duration = max(n_frames - 1, 1) / fps
     t0, t1 = -HANDHELD_LEAD, duration + HANDHELD_LEAD
-    W, D, H = scene.room
+    H = scene.room[2]
     reach = translation_speed * HANDHELD_SWING * 2.0  # about how far the centre strays
     free = _free_points(scene, rng, 3000, 1.1, min(1.75, H - 0.7), clearance + reach)
     if len(free) < 1:
