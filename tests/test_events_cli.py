@@ -100,6 +100,35 @@ def test_events_cli_pairs_esim_py_exact(tmp_path, capsys):
     assert main(["events", str(tmp_path / "seq"), "--esim-py", "--out", str(out), "--force"]) == 2
 
 
+def test_simulate_dataset_library_call_matches_the_cli(tmp_path, capsys):
+    """The library function the CLI calls: same files, a result object, the caller's config kept."""
+    from evennicer.config import SimulatorConfig
+    from evennicer.events import simulate_dataset
+
+    replica_folder(tmp_path / "seq", n=4)
+    sim = SimulatorConfig(refractory=0.0)
+    res = simulate_dataset(tmp_path / "seq", sim, out=tmp_path / "lib", upsample=5, num_frames=3,
+                           progress=False)
+    assert sim.upsample == 0  # upsample applies to a copy
+    assert (res.frames, res.source, res.kind, res.mode) == (3, "frames", "replica", "stream")
+    d = res.as_dict()
+    assert d["events"] == len(read_events(tmp_path / "lib" / "events.h5")) == res.events > 0
+    assert d["files"] == [str(tmp_path / "lib" / n) for n in ("event_images.h5", "preview.png", "events.h5")]
+    assert res.summary().startswith(f"3 frames, {res.events} events (stream, frames;")
+    assert "upsample 5 has no effect" in res.sampling
+    assert main(["events", str(tmp_path / "seq"), "--out", str(tmp_path / "cli"), "--json", "--num-frames",
+                 "3", "--upsample", "5", "--set", "simulator.refractory=0"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    assert {k: v for k, v in cli.items() if k not in ("seconds", "events_per_s", "out", "files")} == \
+        {k: v for k, v in d.items() if k not in ("seconds", "events_per_s", "out", "files")}
+    a = EventImages(tmp_path / "lib" / "event_images.h5")
+    b = EventImages(tmp_path / "cli" / "event_images.h5")
+    for i in range(3):
+        np.testing.assert_array_equal(a[i], b[i])
+    with pytest.raises(ValueError, match="mode"):
+        simulate_dataset(tmp_path / "seq", sim, mode="bogus")
+
+
 def test_events_cli_bad_dataset(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["events", str(tmp_path / "empty")]) == 2

@@ -1,5 +1,6 @@
 """Layer 3: event simulator, event I/O, event images and event generators (analytic, U-Net)."""
 
+from .dataset import DatasetEvents, simulate_dataset
 from .images import (
     area_mean,
     area_sum,
@@ -37,10 +38,10 @@ from .simulator import (
 )
 
 __all__ = [
-    "EventImageWriter", "EventImages", "EventSimulator", "EventStreamWriter", "Events", "area_mean",
-    "area_sum", "attach_events", "esim_py_log_image", "esim_py_pair", "event_png_name",
-    "iter_frames_events", "iter_scene_events", "list_event_pngs", "gaussian_blur", "gaussian_blur_uint8",
-    "gaussian_kernel", "integrate", "integrate_windows", "log_intensity", "nearest_downsample",
-    "pair_counts", "read_event_png", "read_events", "simulate_sequence", "write_event_images_h5",
-    "write_event_png", "write_event_pngs", "write_events_h5",
+    "DatasetEvents", "EventImageWriter", "EventImages", "EventSimulator", "EventStreamWriter", "Events",
+    "area_mean", "area_sum", "attach_events", "esim_py_log_image", "esim_py_pair", "event_png_name",
+    "gaussian_blur", "gaussian_blur_uint8", "gaussian_kernel", "integrate", "integrate_windows",
+    "iter_frames_events", "iter_scene_events", "list_event_pngs", "log_intensity", "nearest_downsample",
+    "pair_counts", "read_event_png", "read_events", "simulate_dataset", "simulate_sequence",
+    "write_event_images_h5", "write_event_png", "write_event_pngs", "write_events_h5",
 ]
