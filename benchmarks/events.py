@@ -41,7 +41,8 @@ def make_frames(folder: Path, n: int, w: int, h: int, ext: str, seed: int = 0) -
 
 
 def run_stream(files, ts, cfg):
-    from evennicer.events.simulator import EventSimulator, log_intensity
+    from evennicer.events.esim import EventSimulator
+    from evennicer.events.intensity import log_intensity
 
     t_dec = t_log = t_sim = 0.0
     n_ev = 0
@@ -66,7 +67,8 @@ def run_stream(files, ts, cfg):
 
 
 def run_pairs(files, cfg):
-    from evennicer.events.simulator import log_intensity, pair_counts
+    from evennicer.events.intensity import log_intensity
+    from evennicer.events.pairs import pair_counts
 
     n_ev = 0
     prev = None

@@ -23,8 +23,9 @@ from torch import nn
 
 from evennicer.config import EventsConfig, RenderingConfig, SimulatorConfig
 from evennicer.data import Frame, SparseRGBD
+from evennicer.events.esim import EventSimulator
 from evennicer.events.generators import AnalyticEventGenerator
-from evennicer.events.simulator import EventSimulator, log_intensity
+from evennicer.events.intensity import log_intensity
 from evennicer.geometry import PinholeCamera, backproject, se3_exp
 from evennicer.slam import event_loss as el
 from evennicer.slam.render import render_image

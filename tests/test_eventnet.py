@@ -236,7 +236,7 @@ def test_analytic_clamps_straight_through():
 
 
 def test_analytic_equals_per_pair_simulator_before_flooring():
-    from evennicer.events.simulator import pair_counts
+    from evennicer.events.pairs import pair_counts
 
     rng = np.random.default_rng(2)
     a = (rng.random((30, 40, 3)) * 255).astype(np.uint8)

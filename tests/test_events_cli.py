@@ -11,8 +11,9 @@ import pytest
 
 from evennicer.cli.main import main
 from evennicer.events.images import integrate
+from evennicer.events.intensity import log_intensity
 from evennicer.events.io import EventImages, list_event_pngs, read_event_png, read_events
-from evennicer.events.simulator import log_intensity, pair_counts
+from evennicer.events.pairs import pair_counts
 
 
 def replica_folder(root: Path, n=6, h=48, w=64) -> list[np.ndarray]:
@@ -84,7 +85,8 @@ def test_events_cli_pairs_and_pngs(tmp_path, capsys):
 
 
 def test_events_cli_pairs_esim_py_exact(tmp_path, capsys):
-    from evennicer.events.simulator import esim_py_log_image, esim_py_pair
+    from evennicer.events.intensity import esim_py_log_image
+    from evennicer.events.pairs import esim_py_pair
 
     frames = replica_folder(tmp_path / "seq", n=3)
     out = tmp_path / "ev"

@@ -11,6 +11,7 @@ import pytest
 
 from evennicer.data.frame import Dataset
 from evennicer.errors import DataError
+from evennicer.events.eventset import Events
 from evennicer.events.images import area_sum, integrate
 from evennicer.events.io import (
     EventImages,
@@ -25,7 +26,6 @@ from evennicer.events.io import (
     write_events_h5,
     write_events_npz,
 )
-from evennicer.events.simulator import Events
 from evennicer.geometry import PinholeCamera
 
 

@@ -7,14 +7,10 @@ import numpy as np
 import pytest
 
 from evennicer.config import SimulatorConfig
-from evennicer.events.simulator import (
-    EventSimulator,
-    esim_py_pair,
-    iter_scene_events,
-    log_intensity,
-    pair_counts,
-    simulate_sequence,
-)
+from evennicer.events.esim import EventSimulator
+from evennicer.events.intensity import log_intensity
+from evennicer.events.pairs import esim_py_pair, pair_counts
+from evennicer.events.sequences import iter_scene_events, simulate_sequence
 
 
 def one_pixel(values, times, **kw):

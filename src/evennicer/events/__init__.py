@@ -1,6 +1,8 @@
 """Layer 3: event simulator, event I/O, event images and event generators (analytic, U-Net)."""
 
 from .dataset import DatasetEvents, simulate_dataset
+from .esim import EventSimulator
+from .eventset import Events
 from .images import (
     area_mean,
     area_sum,
@@ -11,6 +13,7 @@ from .images import (
     integrate_windows,
     nearest_downsample,
 )
+from .intensity import esim_py_log_image, log_intensity
 from .io import (
     EventImages,
     EventImageWriter,
@@ -25,17 +28,8 @@ from .io import (
     write_event_pngs,
     write_events_h5,
 )
-from .simulator import (
-    Events,
-    EventSimulator,
-    esim_py_log_image,
-    esim_py_pair,
-    iter_frames_events,
-    iter_scene_events,
-    log_intensity,
-    pair_counts,
-    simulate_sequence,
-)
+from .pairs import esim_py_pair, pair_counts
+from .sequences import iter_frames_events, iter_scene_events, simulate_sequence
 
 __all__ = [
     "DatasetEvents", "EventImageWriter", "EventImages", "EventSimulator", "EventStreamWriter", "Events",

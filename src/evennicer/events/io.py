@@ -35,8 +35,8 @@ import numpy as np
 
 from ..errors import DataError
 from ..runs import atomic_path
+from .eventset import Events
 from .images import integrate
-from .simulator import Events
 
 H5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 

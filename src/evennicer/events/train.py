@@ -107,7 +107,8 @@ def load_interval_events(root: Path, frames: np.ndarray) -> tuple[np.ndarray, st
         if len(ei) != n:
             raise DataError(f"{path}: {len(ei)} event images for {n} frames")
         return np.stack([ei[i] for i in range(n)]).astype(np.int32), "h5"
-    from .simulator import log_intensity, pair_counts
+    from .intensity import log_intensity
+    from .pairs import pair_counts
 
     ev = np.zeros((n, 2, h, w), np.int32)
     prev = log_intensity(frames[0])
