@@ -127,7 +127,7 @@ def motion(d: Path, tau: int) -> dict:
     """Camera motion between RGB-D frames and per frame (mean translation and rotation angle),
     and the fewest pixels with events in an event-loss window (frames t_GT+1..t; the sparse
     loss draws up to half of its rays from them)."""
-    from evennicer.events.io import EventImages
+    from evennicer.events.event_images_h5 import EventImages
 
     poses = np.loadtxt(d / "traj.txt").reshape(-1, 4, 4)
     dt = np.linalg.norm(poses[tau::tau, :3, 3] - poses[:-tau:tau, :3, 3], axis=1)
@@ -173,7 +173,7 @@ def run_one(method: str, data: Path, out: Path, extra: list[str], seed: int = 0)
                                                    "device=cpu", f"seed={seed}"] + extra)
     ds = open_dataset(cfg.camera, cfg.data)
     if cfg.events.enabled:
-        from evennicer.events.io import attach_events
+        from evennicer.events.attach import attach_events
 
         attach_events(ds)
     rd = RunDir.create(out, force=True)

@@ -30,8 +30,8 @@ def _err(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def offline(args) -> None:
     from evennicer.config import load_config
     from evennicer.data import open_dataset
+    from evennicer.events.attach import attach_events
     from evennicer.events.generators import log_gray
-    from evennicer.events.io import attach_events
     from evennicer.slam import event_odometry as eo
 
     torch.set_num_threads(1)

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 from evennicer.cli.main import main
+from evennicer.events.event_images_h5 import EventImages
+from evennicer.events.event_pngs import list_event_pngs, read_event_png
 from evennicer.events.images import integrate
 from evennicer.events.intensity import log_intensity
-from evennicer.events.io import EventImages, list_event_pngs, read_event_png, read_events
 from evennicer.events.pairs import pair_counts
+from evennicer.events.raw_readers import read_events
 
 
 def replica_folder(root: Path, n=6, h=48, w=64) -> list[np.ndarray]:
@@ -155,7 +157,7 @@ def test_events_cli_on_generated_synthetic_scene(tmp_path, capsys):
     # the SLAM reader gets the events through attach_events
     from evennicer.config import CameraConfig, DataConfig
     from evennicer.data import SyntheticDataset
-    from evennicer.events.io import attach_events
+    from evennicer.events.attach import attach_events
 
     ds = attach_events(SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(root))))
     f = ds[3]
@@ -171,7 +173,7 @@ def test_events_cli_on_real_tum_slice_and_attach_raw(tum_slice, tmp_path, capsys
     assert res["events"] > 1000
     from evennicer.config import load_config
     from evennicer.data import open_dataset
-    from evennicer.events.io import attach_events
+    from evennicer.events.attach import attach_events
 
     cfg = load_config("tum/fr1_rpy", [f"data.path={tum_slice}"])
     cfg.data.num_frames = 4

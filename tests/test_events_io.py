@@ -11,21 +11,13 @@ import pytest
 
 from evennicer.data.frame import Dataset
 from evennicer.errors import DataError
+from evennicer.events.attach import attach_events
+from evennicer.events.event_images_h5 import EventImages, EventImageWriter, write_event_images_h5
+from evennicer.events.event_pngs import event_png_name, read_event_png, write_event_png, write_event_pngs
 from evennicer.events.eventset import Events
 from evennicer.events.images import area_sum, integrate
-from evennicer.events.io import (
-    EventImages,
-    EventImageWriter,
-    attach_events,
-    event_png_name,
-    read_event_png,
-    read_events,
-    write_event_images_h5,
-    write_event_png,
-    write_event_pngs,
-    write_events_h5,
-    write_events_npz,
-)
+from evennicer.events.raw_readers import read_events
+from evennicer.events.raw_writers import write_events_h5, write_events_npz
 from evennicer.geometry import PinholeCamera
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from evennicer.cli.main import main as cli_main
-from evennicer.events.io import EventImages
+from evennicer.events.event_images_h5 import EventImages
 
 pytestmark = pytest.mark.slow
 
@@ -28,7 +28,7 @@ def test_events_on_the_run_grid(tum_slice, tmp_path):
 
     from evennicer.config import load_config
     from evennicer.data import open_dataset
-    from evennicer.events.io import attach_events
+    from evennicer.events.attach import attach_events
 
     cfg = load_config("tum/cpu_evennicer_tau3", [f"data.path={tum_slice}", "data.num_frames=5"])
     ds = attach_events(open_dataset(cfg.camera, cfg.data), out / "event_images.h5")

@@ -55,7 +55,7 @@ def main(args) -> int:
     dataset = open_dataset(cfg.camera, cfg.data)
     notes = validate_dataset(dataset)
     if cfg.events.enabled:
-        from ..events.io import attach_events, check_event_source
+        from ..events.attach import attach_events, check_event_source
 
         attach_events(dataset, cfg.data.events_path)
         notes += check_event_source(dataset)

@@ -436,7 +436,7 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         notes.append("dataset not found: no input images, events or renders")
     cfg = run.config
     if ds is not None and cfg is not None and cfg.events.enabled:
-        from ..events.io import attach_events
+        from ..events.attach import attach_events
 
         try:
             attach_events(ds, cfg.data.events_path)

@@ -152,7 +152,9 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
 
     from ..data.io import read_rgb
     from ..runs import check_output_path
-    from .io import EventImageWriter, EventStreamWriter, event_png_name, write_event_png
+    from .event_images_h5 import EventImageWriter
+    from .event_pngs import event_png_name, write_event_png
+    from .raw_writers import EventStreamWriter
     from .sequences import iter_frames_events, iter_scene_events, sampling_attrs
 
     for name, value, allowed in (("mode", mode, MODES), ("source", source, SOURCES), ("grid", grid, GRIDS)):

@@ -99,7 +99,7 @@ def load_interval_events(root: Path, frames: np.ndarray) -> tuple[np.ndarray, st
     n, h, w = frames.shape[:3]
     path = root / EVENT_IMAGES
     if path.is_file():
-        from .io import EventImages
+        from .event_images_h5 import EventImages
 
         ei = EventImages(path)  # counts[i] = events in (t[i-1], t[i]], counts[0] = 0
         if (ei.height, ei.width) != (h, w):
