@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .images import count_image
+
 
 @dataclass
 class Events:
@@ -59,10 +61,4 @@ class Events:
         w = width or self.width
         if h is None or w is None:
             raise ValueError("Events.counts: sensor size unknown; pass height and width")
-        return _bincount_image(self.x, self.y, self.p, int(h), int(w))
-
-
-def _bincount_image(x: np.ndarray, y: np.ndarray, p: np.ndarray, h: int, w: int) -> np.ndarray:
-    """(2, h, w) int32 counts [neg, pos]; positive = p > 0."""
-    idx = (p > 0).astype(np.int64) * (h * w) + y.astype(np.int64) * w + x.astype(np.int64)
-    return np.bincount(idx, minlength=2 * h * w).astype(np.int32).reshape(2, h, w)
+        return count_image(self.x, self.y, self.p, int(h), int(w))

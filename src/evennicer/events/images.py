@@ -26,20 +26,26 @@ def _bounds(t: np.ndarray, t0, t1, right: bool) -> tuple[np.ndarray, np.ndarray]
     return np.searchsorted(t, t0, side=side), np.searchsorted(t, t1, side=side)
 
 
+def count_image(x: np.ndarray, y: np.ndarray, p: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Events -> (2, H, W) int32 counts [neg, pos]; positive = p > 0 (so 0/1 and -1/+1
+    polarities both work). One bincount."""
+    n = height * width
+    idx = ((np.asarray(p) > 0).astype(np.int64) * n + np.asarray(y, np.int64) * width
+           + np.asarray(x, np.int64))
+    return np.bincount(idx, minlength=2 * n).astype(np.int32).reshape(2, height, width)
+
+
 def integrate(x: np.ndarray, y: np.ndarray, t: np.ndarray, p: np.ndarray, t0: float, t1: float,
               height: int, width: int, *, right: bool = False) -> np.ndarray:
     """Events with t in [t0, t1) -> (2, H, W) int32 [neg, pos] (``right=True``: (t0, t1]).
 
-    ``t`` (N,) must be sorted; positive = p > 0 (so 0/1 and -1/+1 polarities both work).
-    Binary search for the window, then one bincount."""
+    ``t`` (N,) must be sorted; positive = p > 0. Binary search for the window, then
+    :func:`count_image`."""
     i0, i1 = _bounds(t, t0, t1, right)
     i0, i1 = int(i0), int(i1)
-    n = height * width
     if i1 <= i0:
         return np.zeros((2, height, width), np.int32)
-    idx = ((np.asarray(p[i0:i1]) > 0).astype(np.int64) * n + np.asarray(y[i0:i1], np.int64) * width
-           + np.asarray(x[i0:i1], np.int64))
-    return np.bincount(idx, minlength=2 * n).astype(np.int32).reshape(2, height, width)
+    return count_image(x[i0:i1], y[i0:i1], p[i0:i1], height, width)
 
 
 def integrate_windows(x: np.ndarray, y: np.ndarray, t: np.ndarray, p: np.ndarray, edges: np.ndarray,

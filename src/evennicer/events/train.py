@@ -107,15 +107,13 @@ def load_interval_events(root: Path, frames: np.ndarray) -> tuple[np.ndarray, st
         if len(ei) != n:
             raise DataError(f"{path}: {len(ei)} event images for {n} frames")
         return np.stack([ei[i] for i in range(n)]).astype(np.int32), "h5"
-    from .intensity import log_intensity
-    from .pairs import pair_counts
+    from ..config import SimulatorConfig
+    from .sequences import iter_frames_events
 
-    ev = np.zeros((n, 2, h, w), np.int32)
-    prev = log_intensity(frames[0])
-    for k in range(1, n):
-        cur = log_intensity(frames[k])
-        ev[k] = pair_counts(prev, cur, is_log=True)
-        prev = cur
+    ev = np.zeros((n, 2, h, w), np.int32)  # the simulator's default thresholds and log eps
+    for r in iter_frames_events(frames.__getitem__, np.arange(n, dtype=np.float64), SimulatorConfig(),
+                                "pairs"):
+        ev[r.index] = r.counts
     return ev, "pairs"
 
 
