@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from evennicer.bench import expand_jobs, load_suite, run_bench, suite_from_dict
-from evennicer.bench.tables import ate_cell, group_table, table1, table2
+from evennicer.bench.tables import ate_cell, compare_table, group_table, table1, table2, verdict
 from evennicer.cli.main import main as cli_main
 from evennicer.errors import ConfigError
 
@@ -132,6 +132,11 @@ def test_hard_suite_is_hand_held_with_four_held_out_presets(tmp_path):
     ({"methods": [{"name": "x"}]}, r"methods\[0\].config"),
     ({"scenes": [{"name": "a", "synth": {"preset": "room0"}, "path": "/x"}]}, "exactly one"),
     ({"bogus": 1}, "bogus"),
+    ({"compare": ["nice"]}, "compare"),
+    ({"compare": ["nice", "kitchen"]}, "compare: expected two different method names"),
+    ({"compare": ["nice", "evennicer"], "methods": [
+        {"name": "nice", "config": "synthetic/tiny", "tau": [1]},
+        {"name": "evennicer", "config": "synthetic/tiny", "tau": [5]}]}, "share no tau"),
 ])
 def test_bad_suites_give_one_line_errors(bad, match):
     with pytest.raises(ConfigError, match=match) as e:
@@ -180,6 +185,26 @@ def test_group_table_reports_tuning_and_held_out_scenes_apart():
     assert t[2][-1] == "0.20/-"
 
 
+def test_verdict_per_scene_counts_lost_runs_apart():
+    def row(sc, me, seed, ate, status="completed", fa=None, tau=5):
+        return {"scene": sc, "method": me, "tau": tau, "seed": seed, "status": status,
+                "failed_at": fa, "ate_rmse_cm": ate}
+    a = [row("a", "ev", 0, 2.0), row("a", "ev", 1, 4.0)]
+    assert verdict(a, [row("a", "nx", 0, 5.0), row("a", "nx", 1, 1.5)]) == "win"  # 3.0 < 3.25
+    assert verdict(a, [row("a", "nx", 0, 2.5)]) == "loss"
+    assert verdict(a, [row("a", "nx", 0, 3.5), row("a", "nx", 1, None, "lost", 12)]) == "win (base lost 1)"
+    assert verdict(a, [row("a", "nx", 0, None, "lost", 7)]) == "win (base lost 1)"
+    assert verdict(a + [row("a", "ev", 2, None, "lost", 30)], [row("a", "nx", 0, 9.0)]) == "lost"
+    assert verdict([], a) == verdict(a, []) == "-"
+    rows = a + [row("a", "nx", 0, 5.0), row("b", "ev", 0, 3.0), row("b", "nx", 0, 1.0),
+                row("c", "ev", 0, 1.0), row("a", "ev", 0, 0.1, tau=1)]
+    t, lines = compare_table(rows, ["a", "b", "c"], "ev", "nx", [1, 5])
+    assert t == [["scene", "τ", "ev ATE [cm]", "nx ATE [cm]", "verdict"],
+                 ["a", "5", "3.00 ± 1.00", "5.00", "win"], ["b", "5", "3.00", "1.00", "loss"],
+                 ["c", "5", "1.00", "-", "-"]]  # tau 1: no nx run, no verdict
+    assert lines == ["ev beats nx on 1 of 2 scenes at τ = 5 (1 without runs of both)"]
+
+
 # ---------------------------------------------------------------- executors
 
 def _check_outputs(out: Path, n_jobs: int):
@@ -196,7 +221,8 @@ def _check_outputs(out: Path, n_jobs: int):
 def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, fake_commands):
     scene = dict(suite_dict()["scenes"][0])
     scene["synth"] = dict(scene["synth"], motion="handheld", angular_speed=50, sensor="kinect", blur=True)
-    d = suite_dict(scenes=[scene], events_args=["--upsample", "8"], held_out=["a"])
+    d = suite_dict(scenes=[scene], events_args=["--upsample", "8"], held_out=["a"],
+                   compare=["evennicer", "nice"])
     d["methods"].append({"name": "broken", "config": "synthetic/tiny", "set": ["fail=yes"]})
     suite = suite_from_dict(d, "fake.yaml")
     out = tmp_path / "bench"
@@ -210,6 +236,9 @@ def test_local_executor_runs_grid_skips_finished_and_reports_failures(tmp_path, 
     synth_args = (out / "scenes" / "a" / "synth_args.txt").read_text()
     assert "--motion handheld --angular-speed 50 --sensor kinect" in synth_args and "--blur" in synth_args
     assert "held out: a" in (out / "groups.md").read_text()
+    cmp = (out / "compare.md").read_text()  # nice at tau 3 is lost: evennicer wins there
+    assert "| a | 3 |" in cmp and "win (base lost 1)" in cmp and "at τ = 3" in cmp
+    assert cmp.split("\n\n")[-1] in (out / "summary.md").read_text()
     st = json.loads((out / "status.json").read_text())
     assert st["a/broken/tau1/seed0"]["ok"] is False and st["a/nice/tau1/seed0"]["ok"] is True
     assert "Failed jobs" in (out / "summary.md").read_text()

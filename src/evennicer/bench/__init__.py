@@ -2,7 +2,8 @@
 
 ``load_suite(path_or_name)`` -> :class:`Suite`; ``expand_jobs(suite, bench_dir)`` -> jobs;
 ``run_bench(suite, bench_dir, executor="local"|"ray", jobs=N)`` runs the missing ones and writes
-``table1.md/.csv``, ``table2.md/.csv``, ``results.csv``, ``success_rate.png``, ``summary.md``.
+``table1.md/.csv``, ``table2.md/.csv``, ``results.csv``, ``success_rate.png``, ``summary.md`` (and
+``compare.md``, the per-scene verdict, with a suite's ``compare``).
 Ray is imported only when the Ray executor is used.
 """
 

@@ -130,7 +130,8 @@ def run_bench(suite: Suite, bench_dir: str | Path, *, executor: str = "local", j
     atomic_write_json(status_path, status)
     rows = collect([j.to_dict() for j in all_jobs])
     files = write_outputs(bench_dir, rows, [s.name for s in suite.scenes], [m.name for m in suite.methods],
-                          all_taus(suite), suite.name, result["failed"], suite.held_out)
+                          all_taus(suite), suite.name, result["failed"], suite.held_out,
+                          suite.compare)
     result["files"] = {k: str(v) for k, v in files.items()}
     result["rows"] = len(rows)
     result["seconds"] = time.time() - t0

@@ -31,6 +31,8 @@ A suite file (bundled ones under ``configs/bench/``)::
     eval_args: ["--no-render"]    # extra `evennicer eval` arguments
     events_args: []               # extra `evennicer events` arguments (e.g. ["--upsample", "8"])
     held_out: []                  # scenes no default was chosen on: the tables report them apart
+    compare: []                   # [OURS, BASE]: a per-scene verdict, OURS against BASE, at
+                                  # each tau both run (compare.md)
 
 Every run gets ``data.path``, ``data.dataset``, ``events.rgbd_every=tau`` and ``seed`` set.
 """
@@ -88,6 +90,7 @@ class Suite:
     source: str = "<dict>"
     description: str = ""
     held_out: list[str] = dataclasses.field(default_factory=list)  # scenes no default was chosen on
+    compare: list[str] = dataclasses.field(default_factory=list)  # [ours, base] method names, or []
 
 
 @dataclasses.dataclass
@@ -155,7 +158,8 @@ def _check_keys(src: str, key: str, d: Any, allowed: tuple) -> dict:
 def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
     src = source
     d = _check_keys(src, "suite", data, ("name", "description", "root", "scenes", "methods", "tau", "seeds",
-                                          "set", "eval_set", "eval_args", "events_args", "held_out"))
+                                          "set", "eval_set", "eval_args", "events_args", "held_out",
+                                          "compare"))
     scenes = []
     raw_scenes = d.get("scenes")
     if not isinstance(raw_scenes, list) or not raw_scenes:
@@ -210,11 +214,20 @@ def suite_from_dict(data: dict, source: str = "<dict>") -> Suite:
     unknown = [h for h in held_out if h not in {sc.name for sc in scenes}]
     if unknown:
         raise ConfigError(f"{src}: held_out: {', '.join(unknown)}: not a scene of this suite")
+    compare = _list(src, "compare", d.get("compare"), str)
+    if compare:
+        by_name = {me.name: me for me in methods}
+        if len(compare) != 2 or compare[0] == compare[1] or not all(c in by_name for c in compare):
+            raise ConfigError(f"{src}: compare: expected two different method names of this suite "
+                              f"(known: {', '.join(by_name)}), got {compare}")
+        ours, base = (set(by_name[c].tau or taus) for c in compare)
+        if not ours & base:
+            raise ConfigError(f"{src}: compare: {compare[0]} and {compare[1]} share no tau")
     return Suite(_str(src, "name", d.get("name")), scenes, methods, taus, seeds,
                  _list(src, "set", d.get("set"), str), _list(src, "eval_set", d.get("eval_set"), str),
                  _list(src, "eval_args", d.get("eval_args"), str),
                  _list(src, "events_args", d.get("events_args"), str), d.get("root"), source,
-                 str(d.get("description", "")), held_out)
+                 str(d.get("description", "")), held_out, compare)
 
 
 def load_suite(path: str | Path) -> Suite:

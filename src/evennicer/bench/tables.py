@@ -4,6 +4,7 @@ Table 1: ATE RMSE (cm, SE(3)-aligned) per method x tau (rows) and scene (columns
 track shows F(n) instead, n = frames processed. With several seeds a cell is the mean over the
 seeds that completed, followed by the failures. Table 2: mapping metrics (Depth L1, Acc., Comp. in
 cm, Comp. ratio in %) of completed runs, mean over seeds. Success rate = completed / finished runs.
+With a suite's ``compare: [OURS, BASE]``, a per-scene verdict of OURS against BASE (:func:`verdict`).
 """
 
 from __future__ import annotations
@@ -179,6 +180,48 @@ def group_table(rows: list[dict], groups: dict[str, list[str]], methods: list[st
     return out
 
 
+def verdict(ours: list[dict], base: list[dict]) -> str:
+    """OURS's runs against BASE's on one scene and tau: ``lost`` when OURS lost a run, else
+    ``win`` / ``loss`` by the mean ATE of the completed runs (``win`` when BASE completed none),
+    followed by how many runs BASE lost; ``-`` when either has no run."""
+    if not ours or not base:
+        return "-"
+    if not all(_ok(r) for r in ours):
+        return "lost"
+    good = [r["ate_rmse_cm"] for r in base if _ok(r) and r["ate_rmse_cm"] is not None]
+    lost = f" (base lost {len(base) - len(good)})" if len(good) < len(base) else ""
+    if not good:
+        return "win" + lost
+    mine = [r["ate_rmse_cm"] for r in ours if r["ate_rmse_cm"] is not None]
+    if not mine:
+        return "-"
+    return ("win" if np.mean(mine) < np.mean(good) else "loss") + lost
+
+
+def compare_table(rows: list[dict], scenes: list[str], ours: str, base: str,
+                  taus: list[int]) -> tuple[list[list[str]], list[str]]:
+    """Per scene and each tau both methods ran: both ATE cells (:func:`ate_cell`) and the
+    :func:`verdict`; and one line per tau, how many scenes OURS wins."""
+    out = [["scene", "τ", f"{ours} ATE [cm]", f"{base} ATE [cm]", "verdict"]]
+    lines = []
+    for tau in taus:
+        sel = {me: [r for r in rows if r["method"] == me and r["tau"] == tau] for me in (ours, base)}
+        if not sel[ours] or not sel[base]:
+            continue
+        got = []
+        for sc in scenes:
+            a = [r for r in sel[ours] if r["scene"] == sc]
+            b = [r for r in sel[base] if r["scene"] == sc]
+            v = verdict(a, b)
+            out.append([sc, str(tau), ate_cell(a), ate_cell(b), v])
+            if v != "-":
+                got.append(v)
+        missing = len(scenes) - len(got)
+        lines.append(f"{ours} beats {base} on {sum(v.startswith('win') for v in got)} of {len(got)} "
+                     f"scenes at τ = {tau}" + (f" ({missing} without runs of both)" if missing else ""))
+    return out, lines
+
+
 def markdown(table: list[list[str]]) -> str:
     """A table file's text: :func:`evennicer.markdown.markdown_table` and a final newline."""
     return markdown_table(table) + "\n"
@@ -232,9 +275,11 @@ def success_chart(path: Path, rates: dict[str, list[float | None]], taus: list[i
 
 def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods: list[str], taus: list[int],
                   title: str = "", failed: list[dict] | None = None,
-                  held_out: list[str] | None = None) -> dict[str, Path]:
+                  held_out: list[str] | None = None, compare: list[str] | None = None) -> dict[str, Path]:
     """results.csv, table1-3.md/.csv, success_rate.png, summary.md in ``bench_dir``; with
-    ``held_out`` scenes also groups.md/.csv (:func:`group_table`: the other scenes, then those)."""
+    ``held_out`` scenes also groups.md/.csv (:func:`group_table`: the other scenes, then those);
+    with ``compare`` = [OURS, BASE] also compare.md/.csv (:func:`compare_table`, its lines below
+    the table)."""
     bench_dir = Path(bench_dir)
     t1, t2 = table1(rows, scenes, methods, taus), table2(rows, scenes, methods, taus)
     t3 = table3(rows, scenes, methods, taus)
@@ -255,11 +300,21 @@ def write_outputs(bench_dir: Path, rows: list[dict], scenes: list[str], methods:
             atomic_write_text(bench_dir / name, text)
             files[name] = bench_dir / name
         groups_md = ["## Scene groups: defaults chosen on the first, the second held out", "", markdown(tg)]
+    compare_md = []
+    if compare:
+        tc, lines = compare_table(rows, scenes, compare[0], compare[1], taus)
+        text = markdown(tc) + "".join(f"\n{ln}\n" for ln in lines)
+        for name, t in (("compare.md", text), ("compare.csv", to_csv(tc))):
+            atomic_write_text(bench_dir / name, t)
+            files[name] = bench_dir / name
+        compare_md = [f"## {compare[0]} against {compare[1]} per scene (mean ATE of the completed runs)",
+                      "", text]
     rates = success_rates(rows, methods, taus)
     files["success_rate.png"] = success_chart(bench_dir / "success_rate.png", rates, taus, title)
     summary = [f"# Benchmark {title}", "", "## Table 1: ATE RMSE [cm] (F(n): lost track after n frames)", "",
                markdown(t1), "## Table 2: mapping (completed runs, mean over seeds)", "", markdown(t2),
                "## Table 3: tracking per run (mean ± std over seeds)", "", markdown(t3), *groups_md,
+               *compare_md,
                "![success rate](success_rate.png)", ""]
     if failed:
         summary += ["## Failed jobs", ""] + [f"- `{f['id']}`: {f['error']}" for f in failed] + [""]

@@ -60,6 +60,8 @@ def main(args: argparse.Namespace) -> int:
     text = [f"{suite.name}: {res['jobs']} jobs: {len(res['done'])} run, {len(res['skipped'])} skipped "
             f"(already finished), {len(res['failed'])} failed; {res['seconds']:.0f} s",
             f"tables: {out}/table1.md, {out}/table2.md (and .csv), chart: {out}/success_rate.png"]
+    if "compare.md" in res.get("files", {}):
+        text.append(f"per-scene verdict ({' against '.join(suite.compare)}): {out}/compare.md")
     if res["failed"]:
         text.append("failed jobs:")
         text += [f"  {f['id']}: {f['error']}" for f in res["failed"]]
