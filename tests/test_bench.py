@@ -126,6 +126,35 @@ def test_hard_suite_is_hand_held_with_four_held_out_presets(tmp_path):
         suite_from_dict(suite_dict(held_out=["a", "kitchen"]), "s.yaml")
 
 
+def test_vs_nice_suite_runs_what_the_tau5_comparison_ran(tmp_path):
+    # the 8-preset comparison at tau 5: the CPU presets at the demo's iterations, 5 seeds
+    s = load_suite("evennicer-vs-nice")
+    jobs = expand_jobs(s, tmp_path)
+    assert len(jobs) == 8 * 5 * 5 and {j.tau for j in jobs} == {5}
+    assert s.compare == ["default", "nice_x"] and s.events_args == ["--upsample", "4"]
+    assert set(s.held_out) == {"room2", "office1", "office3", "office4"}
+    assert all(sc.synth == {"preset": sc.name, "frames": 40, "width": 160, "height": 90, "speed": 2.0,
+                            "seed": 0} for sc in s.scenes)
+    by = {(j.scene, j.method, j.seed): j for j in jobs}
+    sizes = ["tracking.iters=8", "tracking.pixels=150", "tracking.ignore_edge_w=10",
+             "tracking.ignore_edge_h=10", "mapping.iters=15", "mapping.iters_first=300",
+             "mapping.pixels=300", "mapping.refine_iters=50", "events.scale=0.3"]
+    nice, ev = by[("office2", "nice_x", 3)], by[("office2", "depth_initial", 3)]
+    assert nice.config == "synthetic/nice_tau5" and ev.config == "synthetic/evennicer_tau5"
+    for j in (nice, ev):
+        assert all(o in j.overrides for o in sizes + ["seed=3", "events.rgbd_every=5", "output.mesh=false"])
+        assert j.eval_args == ["--no-mesh", "--no-render"]
+    own = ev.overrides[len(s.set):len(s.set) + 2]
+    assert own == ["events.render_depth=initial", "events.prune_refresh=1"]
+
+
+def test_accuracy_suite_is_one_full_rate_run_with_occlusion_culled_mesh_metrics(tmp_path):
+    s = load_suite("accuracy-room0")
+    (j,) = expand_jobs(s, tmp_path)
+    assert (j.config, j.tau, s.scenes[0].synth) == ("synthetic/nice", 1, {"preset": "room0", "frames": 300})
+    assert "eval.cull=occlusion" in j.eval_overrides and "--no-mesh" not in j.eval_args
+
+
 @pytest.mark.parametrize("bad,match", [
     ({"scenes": []}, "scenes"),
     ({"tau": [0]}, "tau"),

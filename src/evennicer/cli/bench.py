@@ -10,7 +10,8 @@ from .common import add_output_args, emit, positive_float
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("suite", help="suite YAML file or bundled suite name "
-                   "(smoke, paper-synthetic, hard, hard-room0, real-tum, replica)")
+                   "(smoke, paper-synthetic, evennicer-vs-nice, hard, hard-room0, accuracy-room0, "
+                   "real-tum, replica)")
     p.add_argument("--out", default=None, help="bench directory (default: bench/<suite name>)")
     p.add_argument("--executor", default="local", choices=("local", "ray"),
                    help="local subprocesses (default) or Ray tasks")
