@@ -328,15 +328,39 @@ def test_smoke_suite_end_to_end_real_run(tmp_path):
 
 def test_one_markdown_table_formatter_for_bench_demo_and_report():
     from evennicer.bench.tables import markdown
-    from evennicer.cli.demo import format_table
     from evennicer.markdown import fmt, markdown_table
 
     assert markdown_table([["a", "b"], [1, "x"]]) == "| a | b |\n|---|---|\n| 1 | x |"
     assert markdown([["a", "b"], ["1", "x"]]) == markdown_table([["a", "b"], ["1", "x"]]) + "\n"
     assert (fmt(None), fmt(1.234), fmt(55.63, 1), fmt(36.4, 0)) == ("-", "1.23", "55.6", "36")
-    rows = [{"method": "NICE-SLAM", "tau": 5, "ate_rmse_cm": None, "status": "lost", "failed_at": 12,
-             "completion_ratio_pct": 51.26, "seconds": 26.2}]
-    assert format_table(rows).splitlines() == [
-        "| method | tau | ATE RMSE [cm] | F(n) | Comp. ratio [%] | seconds |",
-        "|---|---|---|---|---|---|",
-        "| NICE-SLAM | 5 | - | F(12) | 51.3 | 26 |"]
+
+
+def test_demo_table_of_fixed_runs_is_unchanged(tmp_path):
+    # the demo prints markdown_table(runs_table(rows)); the expected text is what the demo's own
+    # formatter printed for these rows before it moved to bench.tables
+    from evennicer.bench.tables import run_label, run_row, runs_table
+    from evennicer.markdown import markdown_table
+
+    rows = []
+    for name, tau, status, fa, ate, comp, sec in (
+            ("NICE-SLAM", 1, "completed", None, 14.5249, 50.06, 57.4),
+            ("NICE-SLAM", 5, "lost", 20, 62.365, 40.45, 20.5),
+            ("EvenNICER-SLAM", 5, "completed", None, 5.549, None, 46.0),
+            ("NICE-SLAM", 3, "failed", 2, None, 0.0, None)):
+        rd = tmp_path / f"{name}_{tau}"
+        rd.mkdir()
+        (rd / "summary.json").write_text(json.dumps({"status": status, "failed_at": fa, "seconds": sec}))
+        mesh = {} if comp is None else {"completion_ratio_pct": comp, "accuracy_cm": 1.0}
+        (rd / "metrics.json").write_text(json.dumps({"ate_rmse_cm": ate, "mesh": mesh}))
+        rows.append(run_row(rd, name, tau))
+    assert rows[1] == {"method": "NICE-SLAM", "tau": 5, "run_dir": str(tmp_path / "NICE-SLAM_5"),
+                       "status": "lost", "failed_at": 20, "ate_rmse_cm": 62.365,
+                       "completion_ratio_pct": 40.45, "seconds": 20.5}
+    assert markdown_table(runs_table(rows)) == (
+        "| method | tau | ATE RMSE [cm] | F(n) | Comp. ratio [%] | seconds |\n"
+        "|---|---|---|---|---|---|\n"
+        "| NICE-SLAM | 1 | 14.52 | - | 50.1 | 57 |\n"
+        "| NICE-SLAM | 5 | 62.37 | F(20) | 40.5 | 20 |\n"
+        "| EvenNICER-SLAM | 5 | 5.55 | - | - | 46 |\n"
+        "| NICE-SLAM | 3 | - | - | 0.0 | - |")
+    assert [run_label(r) for r in rows[:2]] == ["NICE-SLAM tau=1", "NICE-SLAM tau=5 F(20)"]

@@ -387,6 +387,22 @@ def test_evaluate_lost_run_reports_fn_and_skips_render_without_checkpoint(tmp_pa
     assert "F(" in (run / "report.md").read_text()
 
 
+def test_plot_runs_top_down_draws_runs_with_a_trajectory(tmp_path):
+    from evennicer.eval.plots import plot_runs_top_down
+
+    gt = np.tile(np.eye(4), (10, 1, 1))
+    gt[:, 0, 3] = np.linspace(0, 1, 10)
+    for name, n in (("a", 10), ("b", 4)):
+        (tmp_path / name).mkdir()
+        np.savez(tmp_path / name / "traj.npz", est=gt[:n], gt=gt[:n])
+    png = tmp_path / "top.png"
+    assert plot_runs_top_down(png, [("a", tmp_path / "a"), ("b lost", tmp_path / "b"),
+                                    ("no run", tmp_path / "missing")]) == png
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot_runs_top_down(tmp_path / "none.png", [("x", tmp_path / "missing")]) is None
+    assert not (tmp_path / "none.png").exists()
+
+
 def test_eval_cli_ok_and_one_line_errors(tmp_path, box_dataset, capsys):
     run = make_run_dir(tmp_path / "run", box_dataset)
     rc = cli_main(["eval", str(run), "--gt", str(box_dataset), "--no-render", "--quiet",

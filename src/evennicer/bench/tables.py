@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..markdown import markdown_table
+from ..markdown import fmt, markdown_table
 from ..runs import atomic_path, atomic_write_text
 
 COLUMNS = ("scene", "method", "tau", "seed", "status", "failed_at", "frames_processed", "frames_total",
@@ -220,6 +220,34 @@ def compare_table(rows: list[dict], scenes: list[str], ours: str, base: str,
         lines.append(f"{ours} beats {base} on {sum(v.startswith('win') for v in got)} of {len(got)} "
                      f"scenes at τ = {tau}" + (f" ({missing} without runs of both)" if missing else ""))
     return out, lines
+
+
+def run_row(run_dir: str | Path, method: str, tau: int) -> dict:
+    """One finished run's row for :func:`runs_table`, from its metrics.json and summary.json."""
+    rd = Path(run_dir)
+    m = json.loads((rd / "metrics.json").read_text())
+    summ = json.loads((rd / "summary.json").read_text())
+    return {"method": method, "tau": tau, "run_dir": str(rd), "status": summ.get("status"),
+            "failed_at": summ.get("failed_at"), "ate_rmse_cm": m.get("ate_rmse_cm"),
+            "completion_ratio_pct": (m.get("mesh") or {}).get("completion_ratio_pct"),
+            "seconds": summ.get("seconds")}
+
+
+def run_label(row: dict) -> str:
+    """A :func:`run_row`'s legend label: method, τ and F(n) of a lost run."""
+    lost = f" F({row['failed_at']})" if row["status"] == "lost" else ""
+    return f"{row['method']} tau={row['tau']}{lost}"
+
+
+def runs_table(rows: list[dict]) -> list[list]:
+    """One line per run (the demo's table): method, τ, ATE RMSE [cm], F(n) of a lost run,
+    completion ratio [%], seconds (rows of :func:`run_row`)."""
+    table: list[list] = [["method", "tau", "ATE RMSE [cm]", "F(n)", "Comp. ratio [%]", "seconds"]]
+    for r in rows:
+        fn = f"F({r['failed_at']})" if r["status"] == "lost" else "-"
+        table.append([r["method"], r["tau"], fmt(r["ate_rmse_cm"]), fn,
+                      fmt(r["completion_ratio_pct"], 1), fmt(r["seconds"], 0)])
+    return table
 
 
 def markdown(table: list[list[str]]) -> str:

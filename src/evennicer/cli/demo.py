@@ -14,14 +14,12 @@ ordinary run directory (``evennicer eval`` and ``evennicer run RUN/config.yaml``
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 from pathlib import Path
 
 from ..errors import EvennicerError, RunError
-from ..markdown import fmt, markdown_table
 from .common import add_output_args, emit
 
 # (scene, runs) per size. Frames / resolution / iterations are chosen so that the whole demo takes
@@ -168,20 +166,15 @@ def main(args) -> int:
                 sink = Sink(save=str(viz_dir / f"{rd.name}.rrd") if viz_dir is not None else None)
                 say(f"      replaying {rd} into {sink.save or 'the rerun viewer'}")
                 close_recording(replay(rd, sink)["rec"])
-    rows = []
-    for task in tasks:
-        rd = Path(task["job"]["run_dir"])
-        m = json.loads((rd / "metrics.json").read_text())
-        summ = json.loads((rd / "summary.json").read_text())
-        rows.append({
-            "method": task["name"], "tau": task["tau"], "run_dir": str(rd), "status": summ.get("status"),
-            "failed_at": summ.get("failed_at"), "ate_rmse_cm": m.get("ate_rmse_cm"),
-            "completion_ratio_pct": (m.get("mesh") or {}).get("completion_ratio_pct"),
-            "seconds": summ.get("seconds"),
-        })
+    from ..bench.tables import run_label, run_row, runs_table
+    from ..eval.plots import plot_runs_top_down
+    from ..markdown import markdown_table
+
+    rows = [run_row(t["job"]["run_dir"], t["name"], t["tau"]) for t in tasks]
     say("[3/3] results")
-    table = format_table(rows)
-    traj_png = plot_trajectories(out / "trajectories.png", rows)
+    table = markdown_table(runs_table(rows))
+    traj_png = plot_runs_top_down(out / "trajectories.png", [(run_label(r), r["run_dir"]) for r in rows],
+                                  title="evennicer demo: top-down trajectories")
     from ..runs import atomic_write_json, atomic_write_text
 
     atomic_write_text(out / "table.md", table + "\n")
@@ -200,54 +193,6 @@ def main(args) -> int:
         if traj_png:
             print(f"trajectories: {traj_png}")
     return 0
-
-
-def format_table(rows: list[dict]) -> str:
-    """One Markdown table: method, τ, ATE RMSE [cm] or F(n), completion ratio, seconds."""
-    table = [["method", "tau", "ATE RMSE [cm]", "F(n)", "Comp. ratio [%]", "seconds"]]
-    for r in rows:
-        fn = f"F({r['failed_at']})" if r["status"] == "lost" else "-"
-        table.append([r["method"], r["tau"], fmt(r["ate_rmse_cm"]), fn,
-                      fmt(r["completion_ratio_pct"], 1), fmt(r["seconds"], 0)])
-    return markdown_table(table)
-
-
-def plot_trajectories(path: Path, rows: list[dict]) -> Path | None:
-    """Top-down view of the ground truth and the three estimated trajectories."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from ..eval.plots import top_down_axes
-    from ..runs import atomic_path
-    data = []
-    for r in rows:
-        p = Path(r["run_dir"]) / "traj.npz"
-        if not p.is_file():
-            continue
-        z = np.load(p)
-        data.append((r, z["est"][:, :3, 3], z["gt"][:, :3, 3] if "gt" in z.files else None))
-    gts = [g for _, _, g in data if g is not None]
-    if not data or not gts:
-        return None
-    gt = max(gts, key=len)
-    a, b = top_down_axes(None, gt)
-    fig, ax = plt.subplots(figsize=(6, 5))
-    ax.plot(gt[:, a], gt[:, b], "k-", lw=2.5, label="ground truth")
-    for (r, est, _), style in zip(data, ("C0-", "C3--", "C2-")):
-        lab = f"{r['method']} tau={r['tau']}" + (f" F({r['failed_at']})" if r["status"] == "lost" else "")
-        ax.plot(est[:, a], est[:, b], style, lw=1.5, label=lab)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel(f"axis {a} [m]")
-    ax.set_ylabel(f"axis {b} [m]")
-    ax.legend(fontsize=8)
-    ax.set_title("evennicer demo: top-down trajectories")
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
-    return path
 
 
 if __name__ == "__main__":  # pragma: no cover

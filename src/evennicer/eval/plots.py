@@ -52,6 +52,37 @@ def plot_trajectory(path: Path, gt_xyz: np.ndarray, est_xyz: np.ndarray, up: np.
     return _save(fig, path)
 
 
+def plot_runs_top_down(path: Path, runs: list[tuple[str, str | Path]],
+                       title: str = "top-down trajectories") -> Path | None:
+    """Top-down view of the ground truth and the estimated trajectories of several runs of one
+    scene: ``runs`` = [(label, run directory)], each read from its ``traj.npz`` (unaligned: frame 0
+    is the GT pose). None when no run has a trajectory with ground truth."""
+    data = []
+    for label, run_dir in runs:
+        p = Path(run_dir) / "traj.npz"
+        if not p.is_file():
+            continue
+        z = np.load(p)
+        data.append((label, z["est"][:, :3, 3], z["gt"][:, :3, 3] if "gt" in z.files else None))
+    gts = [g for _, _, g in data if g is not None]
+    if not data or not gts:
+        return None
+    gt = max(gts, key=len)
+    plt = _plt()
+    a, b = top_down_axes(None, gt)
+    fig, ax = plt.subplots(figsize=(6, 5))
+    ax.plot(gt[:, a], gt[:, b], "k-", lw=2.5, label="ground truth")
+    styles = ("C0-", "C3--", "C2-")
+    for i, (label, est, _) in enumerate(data):
+        ax.plot(est[:, a], est[:, b], styles[i % len(styles)], lw=1.5, label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(f"axis {a} [m]")
+    ax.set_ylabel(f"axis {b} [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
 def plot_error(path: Path, t: np.ndarray, err_cm: np.ndarray, err_unaligned_cm: np.ndarray | None = None,
                rgbd: np.ndarray | None = None) -> Path:
     """ATE per frame over time (cm), with the RGB-D frames marked when τ > 1."""
