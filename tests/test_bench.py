@@ -146,6 +146,9 @@ def test_vs_nice_suite_runs_what_the_tau5_comparison_ran(tmp_path):
         assert j.eval_args == ["--no-mesh", "--no-render"]
     own = ev.overrides[len(s.set):len(s.set) + 2]
     assert own == ["events.render_depth=initial", "events.prune_refresh=1"]
+    from evennicer.bench.runner import check_jobs
+
+    assert check_jobs(s, [j for j in jobs if j.scene == "room0" and j.seed == 0]) == []  # keys valid
 
 
 def test_accuracy_suite_is_one_full_rate_run_with_occlusion_culled_mesh_metrics(tmp_path):
@@ -153,6 +156,9 @@ def test_accuracy_suite_is_one_full_rate_run_with_occlusion_culled_mesh_metrics(
     (j,) = expand_jobs(s, tmp_path)
     assert (j.config, j.tau, s.scenes[0].synth) == ("synthetic/nice", 1, {"preset": "room0", "frames": 300})
     assert "eval.cull=occlusion" in j.eval_overrides and "--no-mesh" not in j.eval_args
+    from evennicer.bench.runner import check_jobs
+
+    assert check_jobs(s, [j]) == []
 
 
 @pytest.mark.parametrize("bad,match", [
