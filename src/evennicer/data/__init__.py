@@ -1,7 +1,7 @@
 """Layer 2: the Frame record, dataset readers, trajectory I/O and synthetic scenes (``data.synth``)."""
 
 from ..config import CameraConfig, DataConfig
-from .frame import Dataset, Frame, SparseRGBD
+from .frame import Dataset, Frame, FrameSource, SparseRGBD
 from .replica import ReplicaDataset, SyntheticDataset, camera_from_config
 from .tum import TUMDataset
 
@@ -13,5 +13,5 @@ def open_dataset(camera: CameraConfig, data: DataConfig) -> Dataset:
     return READERS[data.dataset](camera, data)
 
 
-__all__ = ["Dataset", "Frame", "READERS", "ReplicaDataset", "SparseRGBD", "SyntheticDataset",
+__all__ = ["Dataset", "Frame", "FrameSource", "READERS", "ReplicaDataset", "SparseRGBD", "SyntheticDataset",
            "TUMDataset", "camera_from_config", "open_dataset"]

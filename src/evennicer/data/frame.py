@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -129,6 +130,39 @@ class Dataset:
         for i in range(len(self)):
             yield self[i]
 
+    # -- the FrameSource interface (every frame of a plain dataset has its RGB-D) --------------
+    def events(self, i: int) -> np.ndarray | None:
+        """The events of frame ``i`` (``event_source``), without reading its images; None
+        without an event source."""
+        return self.event_source(i) if self.event_source is not None else None
+
+    def rgbd(self, i: int) -> Frame:
+        return self[i]
+
+    def ground_truth(self, i: int) -> Frame:
+        return self[i]
+
+
+class FrameSource(Protocol):
+    """What the SLAM components read of a dataset (``Dataset`` and ``SparseRGBD`` provide it).
+
+    ``frame[i]``: the frame as the schedule shows it (RGB-D possibly hidden); ``events(i)``: its
+    events (2, H, W) or None, without reading its images; ``rgbd(i)``: an RGB-D frame (raises
+    where the schedule hides it); ``ground_truth(i)``: the frame with its RGB-D even where the
+    schedule hides it (only the ``faithful`` event preset's GT-depth leak reads it)."""
+
+    camera: PinholeCamera
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> Frame: ...
+
+    def events(self, i: int) -> np.ndarray | None: ...
+
+    def rgbd(self, i: int) -> Frame: ...
+
+    def ground_truth(self, i: int) -> Frame: ...
+
 
 class SparseRGBD:
     """Wraps a dataset so that RGB-D exists only on frames ``t % tau == 0``.
@@ -164,6 +198,13 @@ class SparseRGBD:
             if self.strict:
                 raise AssertionError(f"RGB-D of frame {i} read, but tau={self.tau} hides it")
             raise DataError(f"frame {i}: no RGB-D (tau={self.tau})")
+        return self.dataset[i]
+
+    def events(self, i: int) -> np.ndarray | None:
+        return self.dataset.events(i)
+
+    def ground_truth(self, i: int) -> Frame:
+        """Frame ``i`` of the wrapped dataset, its RGB-D unhidden (strict or not)."""
         return self.dataset[i]
 
 
