@@ -1,7 +1,9 @@
+from pathlib import Path
+
 import pytest
 
 from evennicer.config import load_config
-from evennicer.config.loader import dump_yaml, inherit_chain, load_raw
+from evennicer.config.loader import _source, dump_yaml, inherit_chain, load_raw
 from evennicer.errors import ConfigError
 
 
@@ -38,6 +40,27 @@ def test_inherit_from_a_bundled_preset_by_name_and_the_neighbour_wins(tmp_path):
         load_config(bad)
 
 
+def test_inherit_from_a_list_later_parents_win(tmp_path):
+    """``inherit_from: [a, b]``: b over a, the file over both; errors still name the file that set
+    the key. The event presets are used this way: ``[scene.yaml, events/paper.yaml]``."""
+    write(tmp_path / "a.yaml", "inherit_from: base.yaml\ntracking: {iters: 5, lr: 0.5}\n")
+    write(tmp_path / "base.yaml", "tracking: {pixels: 77}\nmapping: {window: 1}\n")
+    write(tmp_path / "b.yaml", "tracking: {iters: 6}\n")
+    mine = write(tmp_path / "mine.yaml", "inherit_from: [a.yaml, b.yaml]\nmapping: {iters: 9}\n")
+    data, prov = load_raw(mine)
+    assert data["tracking"] == {"pixels": 77, "iters": 6, "lr": 0.5} and data["mapping"]["iters"] == 9
+    src = {k: Path(_source(prov, f"tracking.{k}")).name for k in data["tracking"]}
+    assert src == {"pixels": "base.yaml", "iters": "b.yaml", "lr": "a.yaml"}
+    assert inherit_chain(mine) == [(tmp_path / n).resolve()
+                                   for n in ("mine.yaml", "a.yaml", "base.yaml", "b.yaml")]
+    with pytest.raises(ConfigError, match=r"base\.yaml: mapping\.window"):
+        load_config(mine)
+    paper = write(tmp_path / "paper.yaml", "inherit_from: [synthetic/evennicer_tau5.yaml, "
+                  "events/paper.yaml]\n")
+    cfg = load_config(paper)
+    assert (cfg.events.loss, cfg.events.rgbd_every, cfg.events.kernel_sizes) == ("dense", 5, [9])
+
+
 def test_set_override_and_int_for_float(tmp_path):
     cfg = load_config(None, ["tracking.iters=20", "tracking.lr=1", "grid.bound=[[0,1],[0,1],[0,1]]"])
     assert cfg.tracking.iters == 20
@@ -49,7 +72,8 @@ def test_set_override_and_int_for_float(tmp_path):
     ("tracking:\n  iterz: 3\n", "tracking.iterz: unknown key"),
     ("tracking:\n  iters: three\n", "tracking.iters: expected int"),
     ("tracking:\n  iters: -1\n", "tracking.iters: expected a value >= 0"),
-    ("events:\n  mode: fancy\n", "events.mode: expected one of default, paper, faithful"),
+    ("events:\n  loss: fancy\n", "events.loss: expected one of dense, sparse"),
+    ("events:\n  mode: paper\n", "events.mode: removed; inherit the preset instead"),
     ("tracking: 3\n", "tracking: expected a mapping"),
 ])
 def test_bad_values_name_file_and_key(tmp_path, text, needle):

@@ -13,6 +13,8 @@ a few hundred mapping iterations cost minutes on this shared CPU.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import open3d.core as o3c
 import pytest
@@ -21,8 +23,8 @@ import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from evennicer.config import EventsConfig, RenderingConfig, SimulatorConfig
-from evennicer.data import Frame, SparseRGBD
+from evennicer.config import RenderingConfig, SimulatorConfig, load_config
+from evennicer.data import Dataset, Frame, SparseRGBD
 from evennicer.events.esim import EventSimulator
 from evennicer.events.generators import AnalyticEventGenerator
 from evennicer.events.intensity import log_intensity
@@ -84,8 +86,9 @@ class GTStandIn(nn.Module):
         return torch.where(outside, torch.full_like(raw, -10.0), raw), rgb
 
 
-class MemDataset:
-    """Frames rendered by the stand-in at the GT poses, with ESIM stream events."""
+class MemDataset(Dataset):
+    """Frames rendered by the stand-in at the GT poses, with ESIM stream events (the
+    ``Dataset`` interface; its image pipeline is not used)."""
 
     def __init__(self, model, scene_depths, poses, timestamps):
         self.camera = CAM
@@ -128,13 +131,20 @@ def world():
     return model, ds
 
 
-def _term(world, **kw) -> el.EventTerm:
+def _term(world, mode: str = "default", **kw) -> el.EventTerm:
+    """The event term of the bundled preset ``events/MODE.yaml`` with ``kw`` replaced, run
+    through frames 0..T_TEST."""
     model, ds = world
-    cfg = EventsConfig(rgbd_every=TAU, scale=1.0, **kw)
-    s = el.resolve_settings(cfg)
+    cfg = dataclasses.replace(load_config(f"events/{mode}").events, rgbd_every=TAU, scale=1.0, **kw)
+    s = el.event_settings(cfg)
     sparse = SparseRGBD(ds, TAU, strict=True)
-    term = el.EventTerm(s, model, CAM, RenderingConfig(), AnalyticEventGenerator(0.1), sparse,
-                        torch.device("cpu"), tau=TAU, tracking_iters=10)
+    common = dict(tau=TAU, tracking_iters=10)
+    if s.loss == "sparse":
+        term = el.SparseEventTerm(s, model, CAM, RenderingConfig(), sparse, torch.device("cpu"),
+                                  **common)
+    else:
+        term = el.DenseEventTerm(s, model, CAM, RenderingConfig(), AnalyticEventGenerator(0.1),
+                                 sparse, torch.device("cpu"), **common)
     # the system's order: frame 0 is not tracked; every frame ends with end_frame
     term.end_frame(sparse[0], ds.poses[0])
     for t in range(1, T_TEST + 1):
@@ -319,7 +329,7 @@ def test_system_run_never_reads_hidden_rgbd(world):
     spy = Spy(ds)
     spy.timestamps = ds.timestamps[:7]
     slam = SLAM(cfg, spy, torch.device("cpu"), strict_rgbd=True)
-    assert slam.terms and isinstance(slam.terms[0], el.EventTerm)
+    assert slam.terms and isinstance(slam.terms[0], el.SparseEventTerm)
     out = slam.run()
     assert out["status"] == "completed" and out["frames_processed"] == 7
     assert slam.terms[0].window.ref_index == 5

@@ -1,14 +1,22 @@
-"""Pure pieces of the EvenNICER event loss: the window, the modes, the kernel schedule."""
+"""Pure pieces of the EvenNICER event loss: the window, the presets, the kernel schedule."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 import torch
 
-from evennicer.config import EventsConfig
+from evennicer.config import EventsConfig, load_config
 from evennicer.errors import ConfigError
 from evennicer.slam import event_loss as el
+
+
+def preset(name: str, **keys) -> el.EventSettings:
+    """The settings of the bundled preset ``events/NAME.yaml`` with ``keys`` replaced."""
+    return el.event_settings(dataclasses.replace(load_config(f"events/{name}").events, **keys))
+
 
 # ----------------------------------------------------------------------------- window
 
@@ -49,29 +57,35 @@ def test_event_window_matches_sum_and_reference_over_frames():
     assert peak > 255
 
 
-# ----------------------------------------------------------------------------- modes
+# ----------------------------------------------------------------------------- presets
 
 
-def test_mode_presets_and_explicit_keys_win():
-    f = el.resolve_settings(EventsConfig(mode="faithful"))
+def test_presets_and_a_childs_keys_win(tmp_path):
+    f = preset("faithful")
     assert (f.unblurred_weight, f.downsample, f.quantize_target, f.render_depth) == \
         (1.0, "nearest", True, "gt")
     assert (f.select_by, f.best_pose, f.kernel_sizes) == ("event", "post_step", (9,))
-    p = el.resolve_settings(EventsConfig(mode="paper"))
+    p = preset("paper")
     assert (p.unblurred_weight, p.downsample, p.quantize_target) == (0.0, "area", False)
     assert p.render_depth != "gt" and p.select_by == "total"
-    d = el.resolve_settings(EventsConfig(mode="default"))
+    d = preset("default")
     assert d.render_depth != "gt" and d.downsample == "area"
     assert (d.loss, d.reference) == ("sparse", "render") and p.loss == f.loss == "dense"
-    # an explicit key beats the mode
-    g = el.resolve_settings(EventsConfig(mode="faithful", unblurred_weight=0.5, render_depth="initial",
-                                         kernel_sizes=[15, 5]))
+    # the schema's defaults are the default preset
+    assert d == el.event_settings(EventsConfig())
+    # a file inheriting the preset overrides it key by key
+    (tmp_path / "mine.yaml").write_text("inherit_from: events/faithful.yaml\nevents:\n"
+                                        "  unblurred_weight: 0.5\n  render_depth: initial\n"
+                                        "  kernel_sizes: [15, 5]\n")
+    g = el.event_settings(load_config(tmp_path / "mine.yaml").events)
     assert (g.unblurred_weight, g.render_depth, g.kernel_sizes, g.kernel_weights) == \
         (0.5, "initial", (15, 5), (1.0, 1.0))
+    assert dataclasses.replace(g, unblurred_weight=1.0, render_depth="gt", kernel_sizes=(9,),
+                               kernel_weights=(1.0,)) == f
     with pytest.raises(ConfigError):
-        el.resolve_settings(EventsConfig(kernel_sizes=[9, 5], kernel_weights=[1.0]))
+        el.event_settings(EventsConfig(kernel_sizes=[9, 5], kernel_weights=[1.0]))
     with pytest.raises(ValueError):
-        el.resolve_settings(EventsConfig(kernel_sizes=[8]))
+        el.event_settings(EventsConfig(kernel_sizes=[8]))
 
 
 def test_default_sigma_is_torchvision_formula():
@@ -83,15 +97,15 @@ def test_default_sigma_is_torchvision_formula():
 
 
 def test_kernel_schedule_coarse_to_fine_and_sum():
-    s = el.resolve_settings(EventsConfig(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine"))
+    s = el.event_settings(EventsConfig(kernel_sizes=[15, 9, 5], kernel_schedule="coarse_to_fine"))
     got = [el.kernel_plan(s, i, 10)[0][0] for i in range(10)]
     assert got == [15] * 4 + [9] * 3 + [5] * 3
     assert el.kernel_plan(s, 10, 10) == [(5, 1.0)]  # the post-step evaluation
     assert el.selection_plan(s) == [(5, 1.0)]
     got20 = [el.kernel_plan(s, i, 20)[0][0] for i in range(20)]
     assert got20 == [15] * 7 + [9] * 7 + [5] * 6
-    s2 = el.resolve_settings(EventsConfig(kernel_sizes=[15, 9], kernel_weights=[0.5, 2.0],
-                                          kernel_schedule="sum"))
+    s2 = el.event_settings(EventsConfig(kernel_sizes=[15, 9], kernel_weights=[0.5, 2.0],
+                                        kernel_schedule="sum"))
     assert el.kernel_plan(s2, 3, 10) == [(15, 0.5), (9, 2.0)] == el.selection_plan(s2)
 
 
@@ -126,7 +140,7 @@ def _hand_example():
 
 def test_faithful_loss_value_with_uint8_rounding_and_unblurred_term():
     tgt, pred = _hand_example()
-    s = el.resolve_settings(EventsConfig(mode="faithful"))
+    s = preset("faithful")
     T, P = torch.as_tensor(tgt), torch.as_tensor(pred)
     blurred = {9: el.blurred_target(T, 9, s.sigma, s.quantize_target)}
     got = el.event_loss_value(P, T, blurred, el.kernel_plan(s, 0, 10), s.weight,
@@ -142,17 +156,17 @@ def test_faithful_loss_value_with_uint8_rounding_and_unblurred_term():
 
 def test_paper_loss_blurred_float_only():
     tgt, pred = _hand_example()
-    s = el.resolve_settings(EventsConfig(mode="paper"))
+    s = preset("paper")
     T, P = torch.as_tensor(tgt), torch.as_tensor(pred)
     blurred = {9: el.blurred_target(T, 9, s.sigma, s.quantize_target)}
     got = el.event_loss_value(P, T, blurred, el.kernel_plan(s, 0, 10), s.weight,
                               s.unblurred_weight, s.sigma)
     want = 0.025 * ((_np_blur(tgt, 9, 1.7) - _np_blur(pred, 9, 1.7)) ** 2).sum()
     assert float(got) == pytest.approx(want, rel=1e-5)
-    # a perfect prediction costs 0 in paper mode but not in faithful mode (quantised target)
+    # a perfect prediction costs 0 with the paper preset but not the faithful one (quantised target)
     zero = el.event_loss_value(T, T, blurred, el.kernel_plan(s, 0, 10), s.weight, 0.0, s.sigma)
     assert float(zero) == pytest.approx(0.0, abs=1e-6)
-    f = el.resolve_settings(EventsConfig(mode="faithful"))
+    f = preset("faithful")
     fb = {9: el.blurred_target(T, 9, f.sigma, True)}
     assert float(el.event_loss_value(T, T, fb, [(9, 1.0)], f.weight, f.unblurred_weight,
                                      f.sigma)) > 0.1

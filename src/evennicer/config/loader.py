@@ -1,8 +1,10 @@
 """YAML loading with NICE-SLAM-style ``inherit_from``, ``--set`` overrides and typed validation.
 
 Merging: the parent is loaded first (recursively), the child is merged over it key by key;
-dicts merge recursively, lists and scalars are replaced whole. Every leaf remembers the file
-that set it, so an error names the file and the dotted key path.
+dicts merge recursively, lists and scalars are replaced whole. ``inherit_from`` may name a list
+of parents (``[scene.yaml, events/paper.yaml]``): each is loaded in turn over the previous ones,
+then the child over all. Every leaf remembers the file that set it, so an error names the file
+and the dotted key path.
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ from typing import Any
 import yaml
 
 from ..errors import ConfigError
-from .schema import Config
+from .schema import REMOVED_KEYS, Config
 
 BUNDLED = Path(__file__).resolve().parent.parent / "configs"
+_PARENT = "<a parent>"  # a placeholder source while a parent is merged (compared by identity)
 
 
 def resolve_config_path(name: str | Path) -> Path:
@@ -78,30 +81,41 @@ def _parent_path(path: Path, parent) -> Path:
     return ppath
 
 
-def inherit_chain(path: str | Path) -> list[Path]:
-    """The files a config loads, itself first, then each ``inherit_from`` parent in turn."""
-    chain = [resolve_config_path(path).resolve()]
-    while True:
-        parent = _read_yaml(chain[-1]).get("inherit_from")
-        if parent is None:
-            return chain
-        nxt = _parent_path(chain[-1], parent).resolve()
-        if nxt in chain:
-            raise ConfigError(f"{chain[-1]}: inherit_from forms a cycle")
-        chain.append(nxt)
+def _parent_paths(path: Path, parent) -> list[Path]:
+    """The files of ``inherit_from: parent`` (one name or a list of names), in order."""
+    if parent is None:
+        return []
+    names = parent if isinstance(parent, list) else [parent]
+    return [_parent_path(path, p).resolve() for p in names]
+
+
+def inherit_chain(path: str | Path, _seen: tuple = ()) -> list[Path]:
+    """The files a config loads, itself first, then each ``inherit_from`` parent with its own
+    parents in turn (depth first)."""
+    path = resolve_config_path(path).resolve()
+    if path in _seen:
+        raise ConfigError(f"{_seen[-1]}: inherit_from forms a cycle")
+    chain = [path]
+    for p in _parent_paths(path, _read_yaml(path).get("inherit_from")):
+        chain += [q for q in inherit_chain(p, _seen + (path,)) if q not in chain]
+    return chain
 
 
 def load_raw(path: str | Path, _seen: tuple = ()) -> tuple[dict, dict]:
-    """Load one YAML file with its ``inherit_from`` chain. Returns (dict, provenance)."""
+    """Load one YAML file with its ``inherit_from`` parents. Returns (dict, provenance)."""
     path = resolve_config_path(path).resolve()
     if path in _seen:
         raise ConfigError(f"{path}: inherit_from forms a cycle")
     data = _read_yaml(path)
-    parent = data.pop("inherit_from", None)
     merged: dict = {}
     prov: dict = {}
-    if parent is not None:
-        merged, prov = load_raw(_parent_path(path, parent), _seen + (path,))
+    for ppath in _parent_paths(path, data.pop("inherit_from", None)):
+        pdata, pprov = load_raw(ppath, _seen + (path,))
+        _merge(merged, pdata, prov, _PARENT)  # then the parent's own sources of what it set
+        for key in [k for k, v in prov.items() if v is _PARENT]:
+            del prov[key]
+            own = {k: v for k, v in pprov.items() if k == key or k.startswith(key + ".")}
+            prov.update(own or {key: _source(pprov, key)})
     _merge(merged, data, prov, str(path))
     return merged, prov
 
@@ -219,6 +233,8 @@ def build(cls: type, data: dict, prov: dict, prefix: str = "") -> Any:
     for key, value in data.items():
         path = f"{prefix}{key}"
         if key not in fields:
+            if path in REMOVED_KEYS:
+                raise ConfigError(f"{_source(prov, path)}: {path}: removed; {REMOVED_KEYS[path]}")
             known = ", ".join(fields)
             raise ConfigError(f"{_source(prov, path)}: {path}: unknown key (known here: {known})")
         tp = hints[key]

@@ -186,15 +186,13 @@ class SimulatorConfig:
 
 @dataclass
 class EventsConfig:
-    """The event loss in the tracker (EvenNICER-SLAM)."""
+    """The event loss in the tracker (EvenNICER-SLAM). The defaults are the ``default`` preset;
+    ``configs/events/{paper,faithful}.yaml`` set every key they change (inherit one of them)."""
 
     enabled: bool = opt(False, doc="add the event loss (EvenNICER) or not (NICE-SLAM)")
     rgbd_every: int = opt(1, lo=1, doc="tau: RGB-D only on frames t % tau == 0")
     baseline: str = opt("extrapolate", choices=("extrapolate", "subsample"),
                         doc="NICE at tau: sub-sampled stream, or constant-speed in between")
-    mode: str = opt("default", choices=("default", "paper", "faithful"),
-                    doc="presets of the keys below that are null; an explicit value always wins "
-                        "(slam.event_loss.MODE_PRESETS)")
     generator: str = opt("analytic", choices=("analytic", "unet"),
                          doc="event prediction: analytic model or the Event-Net U-Net")
     weights: str | None = opt(None, doc="U-Net weights; None = bundled")
@@ -202,45 +200,46 @@ class EventsConfig:
     unet_heads: int = opt(2, choices=(1, 2), doc="2 = counts + 'event exists' head (UNet_2heads)")
     weight: float = opt(0.025, lo=0.0, doc="lambda")
     scale: float = opt(0.15, lo=0.0, hi=1.0, doc="event render scale s")
-    kernel_sizes: list[int] | None = opt(None, doc="odd Gaussian kernel sizes; null = mode's")
+    kernel_sizes: list[int] = opt([15, 9, 5], doc="odd Gaussian kernel sizes of the dense loss")
     kernel_weights: list[float] | None = opt(None, doc="one per kernel; null = all 1")
-    kernel_schedule: str | None = opt(None, choices=("sum", "coarse_to_fine"),
-                                      doc="sum = all kernels every iteration (the original); "
-                                          "coarse_to_fine = iterations split over kernels in order")
+    kernel_schedule: str = opt("coarse_to_fine", choices=("sum", "coarse_to_fine"),
+                               doc="sum = all kernels every iteration (the original); "
+                                   "coarse_to_fine = iterations split over kernels in order")
     sigma: float | None = opt(None, lo=0.0, doc="null = torchvision's 0.3((k-1)/2-1)+0.8 (1.7 at k=9)")
-    unblurred_weight: float | None = opt(None, lo=0.0, doc="weight of the unblurred L2 term")
-    downsample: str | None = opt(None, choices=("area", "nearest"),
-                                 doc="events area-sum / image area-mean, or the original's NEAREST")
-    quantize_target: bool | None = opt(None, doc="round the blurred GT to uint8 (the original)")
-    select_by: str | None = opt(None, choices=("event", "total"),
-                                doc="best pose by the event loss (the original) or the total loss")
-    best_pose: str | None = opt(None, choices=("pre_step", "post_step"),
-                                doc="overrides tracking.best_pose when the event loss is on")
-    reference: str | None = opt(None, choices=("gt", "render"),
-                                doc="reference image: GT RGB of frame t_GT (the paper), or the "
-                                    "map rendered at t_GT's estimated pose (map bias cancels)")
+    unblurred_weight: float = opt(0.0, lo=0.0, doc="weight of the unblurred L2 term")
+    downsample: str = opt("area", choices=("area", "nearest"),
+                          doc="events area-sum / image area-mean, or the original's NEAREST")
+    quantize_target: bool = opt(False, doc="round the blurred GT to uint8 (the original)")
+    select_by: str = opt("total", choices=("event", "total"),
+                         doc="best pose by the event loss (the original) or the total loss")
+    best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
+                         doc="overrides tracking.best_pose when the event loss is on")
+    reference: str = opt("render", choices=("gt", "render"),
+                         doc="reference image: GT RGB of frame t_GT (the paper), or the "
+                             "map rendered at t_GT's estimated pose (map bias cancels)")
     contrast: float = opt(0.1, lo=1e-6, doc="C of the analytic generator")
-    loss: str | None = opt(None, choices=("dense", "sparse"),
-                           doc="dense = full render at `scale`; sparse = log-intensity loss at "
-                               "sampled rays; null = mode's (default: sparse, faithful/paper: dense)")
+    loss: str = opt("sparse", choices=("dense", "sparse"),
+                    doc="dense = full render at `scale` (slam.event_loss.DenseEventTerm); sparse = "
+                        "log-intensity loss at sampled rays (SparseEventTerm)")
     sparse_pixels: int = opt(400, lo=1, doc="rays per iteration of the sparse loss")
     event_only_iters: int | None = opt(None, lo=0, doc="tracking iters on event-only frames; "
-                                                       "null = mode's (faithful/paper: tracking.iters)")
-    event_only_lr: float | None = opt(None, positive=True, doc="null = mode's (faithful/paper: tracking.lr)")
-    event_only_trans_lr_factor: float | None = opt(
-        None, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
-                          "constant-speed guess); null = mode's (faithful/paper: 1)")
-    prune_refresh: int | None = opt(None, lo=1,
-                                    doc="sparse loss: the renderer's pruning pass runs on every "
-                                        "k-th iteration of a frame and the others reuse it "
-                                        "(1 = every iteration, exact); null = mode's")
+                                                       "null = tracking.iters")
+    event_only_lr: float | None = opt(None, positive=True,
+                                      doc="tracking lr on event-only frames; null = tracking.lr")
+    event_only_trans_lr_factor: float = opt(
+        0.0, lo=0.0, doc="translation lr / lr on event-only frames (0 = translation from the "
+                         "constant-speed guess)")
+    prune_refresh: int = opt(4, lo=1,
+                             doc="sparse loss: the renderer's pruning pass runs on every "
+                                 "k-th iteration of a frame and the others reuse it "
+                                 "(1 = every iteration, exact)")
     odometry: str = opt("none", choices=("none", "rotation", "pose"),
                         doc="start each frame's tracking from event odometry against the last "
                             "RGB-D frame (slam.event_odometry): rotation only, full pose, or none")
-    render_depth: str | None = opt(None, choices=("gt", "initial", "warp"),
-                                   doc="event-render samples on event-only frames: gt = the "
-                                       "original's leak, initial = depth rendered at the guess, "
-                                       "warp = the last RGB-D frame's depth warped to the guess")
+    render_depth: str = opt("warp", choices=("gt", "initial", "warp"),
+                            doc="event-render samples on event-only frames: gt = the "
+                                "original's leak, initial = depth rendered at the guess, "
+                                "warp = the last RGB-D frame's depth warped to the guess")
 
 
 @dataclass
@@ -274,6 +273,13 @@ class OutputConfig:
     mesh: bool = opt(True, doc="write mesh.ply at the end")
     mesh_resolution: float = opt(0.04, lo=0.001, doc="marching-cubes voxel, m")
     progress: bool = opt(True, doc="print a progress line per frame")
+
+
+#: Keys that no longer exist, and what to do instead (the loader's one-line error says it).
+REMOVED_KEYS: dict[str, str] = {
+    "events.mode": "inherit the preset instead, e.g. inherit_from: [your.yaml, events/paper.yaml] "
+                   "(events/faithful.yaml; the schema's defaults are events/default.yaml)",
+}
 
 
 @dataclass

@@ -1,5 +1,5 @@
-"""The EvenNICER event loss in the tracker (paper Eq. 2-3), three modes, and a
-sparse (ray-sampled) variant.
+"""The EvenNICER event loss in the tracker (paper Eq. 2-3): a dense and a sparse (ray-sampled)
+loss over one event window.
 
 For a frame t > 0 with the RGB-D gap τ (``events.rgbd_every``):
 
@@ -12,11 +12,12 @@ For a frame t > 0 with the RGB-D gap τ (``events.rgbd_every``):
 * L = λ · [u · Σ (E − Ê)² + Σ_k w_k · Σ (G_k∗E − G_k∗Ê)²] with Gaussian kernels G_k (reflect
   padding, torchvision's σ formula by default).
 
-Modes (``events.mode``) and precedence
---------------------------------------
-A mode only fills the ``EventsConfig`` keys that are null; a key given explicitly (YAML or
-``--set``) always wins over the mode. :data:`MODE_PRESETS` holds the presets and
-:func:`resolve_settings` applies them, giving one frozen :class:`EventSettings`.
+Presets (``configs/events/*.yaml``)
+-----------------------------------
+The schema's defaults are the ``default`` preset; ``events/paper.yaml`` and
+``events/faithful.yaml`` set every event key they change, and a config inherits one of them
+(``inherit_from: [scene.yaml, events/paper.yaml]``). :func:`event_settings` turns the config
+section into one frozen :class:`EventSettings`.
 
 * ``faithful``: the authors' published code, bugs included: the current frame's GT depth places the
   event-render samples even on event-only frames (``render_depth: gt``, the leak), the unblurred
@@ -40,7 +41,7 @@ A mode only fills the ``EventsConfig`` keys that are null; a key given explicitl
   RGB-D frame given that frame's image and depth, with the translation extrapolated from the last
   two RGB-D frames' estimates.
 
-Deliberate differences from the original in every mode: int32 accumulation (no
+Deliberate differences from the original in every preset: int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
 down-sampling, a depth of the low-res grid taken at the nearest full-res pixel (the original
 resizes it bilinearly), no dead mask cross-entropy, frozen networks.
@@ -48,9 +49,10 @@ resizes it bilinearly), no dead mask cross-entropy, frozen networks.
 Selection value versus gradient
 -------------------------------
 With ``kernel_schedule: coarse_to_fine`` the iterations of a frame are split over the kernels
-(largest first). Losses with different kernels are not comparable, so :meth:`loss` returns a
-tensor whose *value* is the loss with the finest kernel(s) (used by the tracker to pick the best
-pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).detach()`` form).
+(largest first). Losses with different kernels are not comparable, so :meth:`EventTerm.loss`
+returns a tensor whose *value* is the loss with the finest kernel(s) (used by the tracker to pick
+the best pose) and whose *gradient* is that of the current stage's kernel (``v + (g - v).detach()``
+form).
 
 Sparse variant (``events.loss: sparse``)
 ----------------------------------------
@@ -60,57 +62,37 @@ rendered with ``render_rays`` at full resolution: the analytic event model inver
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
 L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
 
-Plugging into the tracker: :class:`EventTerm` implements the tracker's extra-term protocol
-(``begin_frame``, ``loss``, ``end_frame``, ``state_dict``); :func:`build_event_terms` is what
-``slam.system.build_extra_terms`` calls.
+Plugging into the tracker: :class:`EventTerm` implements the tracker's ``TrackerTerm`` (the event
+window, the reference frame, the events read from the dataset's ``FrameSource`` interface, the
+event-odometry initial guess, the checkpoint state); :class:`DenseEventTerm` and
+:class:`SparseEventTerm` add their loss. :func:`build_terms` (what
+``slam.system.build_extra_terms`` calls) picks one by ``events.loss``.
 """
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 
 from ..config import EventsConfig, RenderingConfig
+from ..data import FrameSource
 from ..events.images import GRAY_WEIGHTS, default_sigma
 from ..geometry import PinholeCamera, camera_rays, scaled_size, warp_depth
 from .tracker import TrackerTerm
 
-# ------------------------------------------------------------------------ modes and settings
+# ------------------------------------------------------------------------ settings
 
 #: Share of the sparse loss's rays drawn from pixels with events (the rest uniform).
 SPARSE_EVENT_FRACTION = 0.5
 
-#: Values a mode gives the null keys of ``EventsConfig``. ``None`` here = "the tracker's own"
-#: (event_only_iters -> tracking.iters, event_only_lr -> tracking.lr).
-MODE_PRESETS: dict[str, dict] = {
-    "faithful": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=1.0,
-                     downsample="nearest", quantize_target=True, select_by="event",
-                     best_pose="post_step", render_depth="gt", reference="gt",
-                     event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                     prune_refresh=1),
-    "paper": dict(loss="dense", kernel_sizes=[9], kernel_schedule="sum", unblurred_weight=0.0,
-                  downsample="area", quantize_target=False, select_by="total",
-                  best_pose="pre_step", render_depth="initial", reference="gt",
-                  event_only_iters=None, event_only_lr=None, event_only_trans_lr_factor=1.0,
-                  prune_refresh=1),
-    # default: the sparse log-intensity loss against the map's own image at the reference pose,
-    # rotation only on event-only frames; why each value was chosen: docs/design.md. Event
-    # odometry is the real-data presets' (tum/cpu_evennicer_tau3), not yet the default's.
-    "default": dict(loss="sparse", reference="render", kernel_sizes=[15, 9, 5],
-                    kernel_schedule="coarse_to_fine", unblurred_weight=0.0, downsample="area",
-                    quantize_target=False, select_by="total", best_pose="pre_step",
-                    render_depth="warp", event_only_iters=None, event_only_lr=None,
-                    event_only_trans_lr_factor=0.0, prune_refresh=4),
-}
-
 
 @dataclass(frozen=True)
 class EventSettings:
-    """Every event-loss option resolved (mode presets applied). See ``EventsConfig`` docs."""
+    """Every event-loss option of ``EventsConfig``, checked and frozen (see its docs)."""
 
-    mode: str
     loss: str
     weight: float
     scale: float
@@ -134,15 +116,10 @@ class EventSettings:
     odometry: str
 
 
-def resolve_settings(cfg: EventsConfig) -> EventSettings:
-    """Apply ``MODE_PRESETS[cfg.mode]`` to the null keys of ``cfg``; explicit keys win."""
-    preset = MODE_PRESETS[cfg.mode]
-    vals: dict = {}
-    for f in fields(EventSettings):
-        v = getattr(cfg, f.name, None)
-        if v is None and f.name in preset:
-            v = preset[f.name]
-        vals[f.name] = v
+def event_settings(cfg: EventsConfig) -> EventSettings:
+    """The event-loss options of ``cfg``: kernel sizes checked (odd, >= 1), kernel weights
+    defaulted (null = all 1) and checked (one per kernel), lists frozen as tuples."""
+    vals = {f.name: getattr(cfg, f.name) for f in fields(EventSettings)}
     ks = tuple(int(k) for k in vals["kernel_sizes"])
     for k in ks:
         if k < 1 or k % 2 == 0:
@@ -323,25 +300,28 @@ def nearest_pixel_values(img: np.ndarray, camera: PinholeCamera, h: int, w: int)
     return np.asarray(img)[vi, ui]
 
 
-# ------------------------------------------------------------------------ the tracker term
+# ------------------------------------------------------------------------ the tracker terms
 
 
 class EventTerm(TrackerTerm):
-    """The event loss as a tracker extra term (``slam.tracker.TrackerTerm``).
+    """What the dense and the sparse event loss share, as a tracker extra term
+    (``slam.tracker.TrackerTerm``): the event window and its reference frame, the events and
+    RGB-D read from the dataset, the depth placing the render's samples, the event-odometry
+    initial guess and the checkpoint state. A subclass prepares its loss for the frame
+    (:meth:`_prepare`) and evaluates it (:meth:`_losses`).
 
     model: the scene model (frozen by the tracker); camera: the dataset camera; dataset: the
-    (possibly ``SparseRGBD``) dataset, used to rebuild the event window on resume and, in
-    ``faithful`` mode only, to read the hidden GT depth (the original's leak).
+    (possibly ``SparseRGBD``) dataset, used to rebuild the event window on resume and, with
+    ``render_depth: gt`` only, to read the hidden GT depth (the original's leak).
     """
 
     def __init__(self, settings: EventSettings, model, camera: PinholeCamera,
-                 render_cfg: RenderingConfig, generator, dataset, device: torch.device,
+                 render_cfg: RenderingConfig, dataset: FrameSource, device: torch.device,
                  tau: int, seed: int = 0, tracking_iters: int = 10):
         self.s = settings
         self.model = model
         self.camera = camera
         self.render_cfg = render_cfg
-        self.generator = generator
         self.dataset = dataset
         self.device = device
         self.tau = int(tau)
@@ -355,13 +335,22 @@ class EventTerm(TrackerTerm):
         self.n_iters = 1
         self.last_event_loss = float("nan")
         self.init_t: torch.Tensor | None = None
-        self._pruned: list | None = None  # the sparse rays' last pruning pass (prune_refresh)
         self._anchors: list[tuple[int, np.ndarray]] = []  # the last two RGB-D frames' estimates
+
+    # -- the loss, per subclass ---------------------------------------------------
+    @abstractmethod
+    def _prepare(self, t: int, depth_src, ref) -> None:
+        """Before tracking frame t (window synced, ``init_t`` set): the frame's target and
+        reference. depth_src: see :meth:`_render_depth_source`."""
+
+    @abstractmethod
+    def _losses(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the loss optimised on ``iteration``, the loss that selects the best pose) at c2w."""
 
     # -- protocol ------------------------------------------------------------
     def iterations(self, rgbd: bool, default_iters: int) -> int:
-        """Tracker iterations on this frame (slam.system asks): the resolved
-        ``event_only_iters`` on event-only frames when set, else ``default_iters``."""
+        """Tracker iterations on this frame (slam.system asks): ``event_only_iters`` on
+        event-only frames when set, else ``default_iters``."""
         if not rgbd and self.s.event_only_iters is not None:
             return int(self.s.event_only_iters)
         return int(default_iters)
@@ -372,8 +361,8 @@ class EventTerm(TrackerTerm):
         return float(default_lr)
 
     def trans_lr_factor(self, rgbd: bool) -> float:
-        """The translation's lr relative to the frame's: the resolved
-        ``event_only_trans_lr_factor`` on event-only frames, 1 on RGB-D frames."""
+        """The translation's lr relative to the frame's: ``event_only_trans_lr_factor`` on
+        event-only frames, 1 on RGB-D frames."""
         return 1.0 if rgbd else float(self.s.event_only_trans_lr_factor)
 
     def begin_frame(self, frame, init_c2w: np.ndarray, ref=None, rgbd: bool | None = None,
@@ -392,11 +381,7 @@ class EventTerm(TrackerTerm):
         self.active = True
         self.init_t = torch.as_tensor(np.asarray(init_c2w), dtype=torch.float32,
                                       device=self.device)
-        depth = self._render_depth_source(frame, rgbd)
-        if self.s.loss == "sparse":
-            self._begin_sparse(t, depth, ref)
-        else:
-            self._begin_dense(depth, ref)
+        self._prepare(t, self._render_depth_source(frame, rgbd), ref)
 
     def _sync_window(self, frame, ref) -> bool:
         """Bring the window to frame t (E_t added once; rebuilt from the dataset on the first
@@ -440,10 +425,7 @@ class EventTerm(TrackerTerm):
     def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
         if not self.active:
             return c2w.new_zeros(()) + 0.0 * c2w.sum()
-        if self.s.loss == "sparse":
-            opt, sel = self._sparse_loss(c2w, iteration)
-        else:
-            opt, sel = self._dense_loss(c2w, iteration)
+        opt, sel = self._losses(c2w, iteration)
         self.last_event_loss = float(sel.detach())
         return opt + (sel - opt).detach()
 
@@ -471,16 +453,10 @@ class EventTerm(TrackerTerm):
 
     # -- data ------------------------------------------------------------------
     def _events(self, k: int) -> np.ndarray | None:
-        src = getattr(self.dataset, "event_source", None)
-        if src is None:
-            inner = getattr(self.dataset, "dataset", None)
-            src = getattr(inner, "event_source", None)
-        if src is not None:
-            return src(k)
-        return self.dataset[k].events
+        return self.dataset.events(k)
 
     def _read_rgbd(self, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        f = self.dataset.rgbd(t) if hasattr(self.dataset, "rgbd") else self.dataset[t]
+        f = self.dataset.rgbd(t)
         return f.rgb, f.depth
 
     def _rebuild(self, t: int, t_gt: int, frame, ref) -> None:
@@ -489,7 +465,7 @@ class EventTerm(TrackerTerm):
         w.end_frame(t_gt, rgb)
         w.ref_depth = depth
         w.ref_c2w = None
-        if ref is not None and getattr(ref, "index", None) == t_gt:
+        if ref is not None and ref.index == t_gt:
             w.ref_c2w = np.asarray(ref.c2w, dtype=np.float64)
         elif self.window.ref_index == t_gt:
             w.ref_c2w = self.window.ref_c2w
@@ -506,8 +482,7 @@ class EventTerm(TrackerTerm):
         if rgbd and frame.depth is not None:
             return frame.depth
         if self.s.render_depth == "gt":  # the original's leak: the hidden GT depth
-            inner = getattr(self.dataset, "dataset", self.dataset)
-            return inner[int(frame.index)].depth
+            return self.dataset.ground_truth(int(frame.index)).depth
         if self.s.render_depth == "warp":
             ref_d, ref_c2w = self.window.ref_depth, self.window.ref_c2w
             if ref_d is not None and ref_c2w is not None:
@@ -515,43 +490,31 @@ class EventTerm(TrackerTerm):
             return "initial"
         return "initial"
 
-    # -- rendering ---------------------------------------------------------------
-    def _render(self, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
-                depth: torch.Tensor | None, pruned: list | None = None):
-        """rgb (N, 3), depth (N,) of the rays through pixels (u, v) (N,), in chunks of
-        ``ray_batch``, and ``pruned``: each chunk's pruning pass (``render.Pruned``, None
-        without one), which a later call on the same rays may pass back to reuse."""
-        from .render import render_rays
+    def _reference_render_inputs(self, ref):
+        """(ref c2w tensor, ref GT depth (H, W)) when ``reference: render``, else (None, None).
+        The reference frame t_GT is an RGB-D frame, so its depth is available; its pose is the
+        estimate (after mapping) recorded in :meth:`end_frame`."""
+        if self.s.reference != "render":
+            return None, None
+        c2w = self.window.ref_c2w
+        if c2w is None:
+            return None, None
+        c2w_t = torch.as_tensor(np.asarray(c2w), dtype=torch.float32, device=self.device)
+        return c2w_t, self.window.ref_depth
 
-        o, d = camera_rays(self.camera, c2w, u, v)
-        n = o.shape[0]
-        b = max(1, int(self.render_cfg.ray_batch))
-        rgbs, depths, kept = [], [], []
-        for j, i in enumerate(range(0, n, b)):
-            out = render_rays(self.model, o[i:i + b], d[i:i + b],
-                              None if depth is None else depth[i:i + b], self.render_cfg,
-                              stage="color", prune=self.render_cfg.prune_eps,
-                              pruned=None if pruned is None else pruned[j])
-            rgbs.append(out.rgb)
-            depths.append(out.depth)
-            kept.append(out.pruned)
-        return _Out(torch.cat(rgbs), torch.cat(depths), kept)
 
-    def _ray_depth(self, src, u: torch.Tensor, v: torch.Tensor, c2w: torch.Tensor
-                   ) -> torch.Tensor | None:
-        """(N,) depth of the sparse rays at integer pixels (u, v): GT, rendered at ``c2w``
-        without depth (``"initial"``), or None."""
-        if src is None:
-            return None
-        if isinstance(src, str):  # two passes, as in _low_depth
-            with torch.no_grad():
-                d0 = self._render(c2w, u, v, None).depth.clamp_min(0.0)
-                return self._render(c2w, u, v, d0).depth.detach().clamp_min(0.0)
-        d = np.asarray(src)[v.long().cpu().numpy(), u.long().cpu().numpy()]
-        return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
+class DenseEventTerm(EventTerm):
+    """The event loss on the whole (h, w) render at ``scale`` (``events.loss: dense``, the
+    paper's Eq. 2-3): generator f(↓I_ref, Î_t) against the down-sampled, blurred events."""
 
-    # -- dense -------------------------------------------------------------------
-    def _begin_dense(self, depth_src, ref) -> None:
+    def __init__(self, settings: EventSettings, model, camera: PinholeCamera,
+                 render_cfg: RenderingConfig, generator, dataset: FrameSource,
+                 device: torch.device, tau: int, seed: int = 0, tracking_iters: int = 10):
+        super().__init__(settings, model, camera, render_cfg, dataset, device, tau, seed=seed,
+                         tracking_iters=tracking_iters)
+        self.generator = generator
+
+    def _prepare(self, t: int, depth_src, ref) -> None:
         s = self.s
         acc = torch.as_tensor(self.window.acc, device=self.device)
         self.target = downsample_events(acc, self.h, self.w, s.downsample)
@@ -591,19 +554,7 @@ class EventTerm(TrackerTerm):
         d = nearest_pixel_values(src, self.camera, self.h, self.w)
         return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
 
-    def _reference_render_inputs(self, ref):
-        """(ref c2w tensor, ref GT depth (H, W)) when ``reference: render``, else (None, None).
-        The reference frame t_GT is an RGB-D frame, so its depth is available; its pose is the
-        estimate (after mapping) recorded in :meth:`end_frame`."""
-        if self.s.reference != "render":
-            return None, None
-        c2w = getattr(self.window, "ref_c2w", None)
-        if c2w is None:
-            return None, None
-        c2w_t = torch.as_tensor(np.asarray(c2w), dtype=torch.float32, device=self.device)
-        return c2w_t, getattr(self.window, "ref_depth", None)
-
-    def _dense_loss(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _losses(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
         s = self.s
         out = self._render_low(c2w, self.depth_low, grad=True)
         cur = out.rgb.permute(2, 0, 1)[None]
@@ -619,8 +570,19 @@ class EventTerm(TrackerTerm):
                                    s.unblurred_weight, s.sigma)
         return opt, sel
 
-    # -- sparse ------------------------------------------------------------------
-    def _begin_sparse(self, t: int, depth_src, ref_frame) -> None:
+
+class SparseEventTerm(EventTerm):
+    """The log-intensity loss at ``sparse_pixels`` rays rendered at full resolution
+    (``events.loss: sparse``, see the module docs)."""
+
+    def __init__(self, settings: EventSettings, model, camera: PinholeCamera,
+                 render_cfg: RenderingConfig, dataset: FrameSource, device: torch.device,
+                 tau: int, seed: int = 0, tracking_iters: int = 10):
+        super().__init__(settings, model, camera, render_cfg, dataset, device, tau, seed=seed,
+                         tracking_iters=tracking_iters)
+        self._pruned: list | None = None  # the rays' last pruning pass (prune_refresh)
+
+    def _prepare(self, t: int, depth_src, ref_frame) -> None:
         s = self.s
         acc = np.asarray(self.window.acc)
         H, W = acc.shape[-2:]
@@ -653,7 +615,41 @@ class EventTerm(TrackerTerm):
         self._pruned = None
         self.sparse_depth = self._ray_depth(depth_src, self._su, self._sv, self.init_t)
 
-    def _sparse_loss(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render(self, c2w: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+                depth: torch.Tensor | None, pruned: list | None = None):
+        """rgb (N, 3), depth (N,) of the rays through pixels (u, v) (N,), in chunks of
+        ``ray_batch``, and ``pruned``: each chunk's pruning pass (``render.Pruned``, None
+        without one), which a later call on the same rays may pass back to reuse."""
+        from .render import render_rays
+
+        o, d = camera_rays(self.camera, c2w, u, v)
+        n = o.shape[0]
+        b = max(1, int(self.render_cfg.ray_batch))
+        rgbs, depths, kept = [], [], []
+        for j, i in enumerate(range(0, n, b)):
+            out = render_rays(self.model, o[i:i + b], d[i:i + b],
+                              None if depth is None else depth[i:i + b], self.render_cfg,
+                              stage="color", prune=self.render_cfg.prune_eps,
+                              pruned=None if pruned is None else pruned[j])
+            rgbs.append(out.rgb)
+            depths.append(out.depth)
+            kept.append(out.pruned)
+        return _Out(torch.cat(rgbs), torch.cat(depths), kept)
+
+    def _ray_depth(self, src, u: torch.Tensor, v: torch.Tensor, c2w: torch.Tensor
+                   ) -> torch.Tensor | None:
+        """(N,) depth of the sparse rays at integer pixels (u, v): GT, rendered at ``c2w``
+        without depth (``"initial"``), or None."""
+        if src is None:
+            return None
+        if isinstance(src, str):  # two passes, as in DenseEventTerm._low_depth
+            with torch.no_grad():
+                d0 = self._render(c2w, u, v, None).depth.clamp_min(0.0)
+                return self._render(c2w, u, v, d0).depth.detach().clamp_min(0.0)
+        d = np.asarray(src)[v.long().cpu().numpy(), u.long().cpu().numpy()]
+        return torch.as_tensor(np.asarray(d, dtype=np.float32), device=self.device)
+
+    def _losses(self, c2w: torch.Tensor, iteration: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The sparse loss at pose c2w. The rays and their samples are fixed for the frame, so
         with ``prune_refresh`` k > 1 the pruning pass of iteration i (a multiple of k) serves
         iterations i+1..i+k-1 too (see ``render.render_rays``)."""
@@ -675,22 +671,26 @@ class _Out:
     pruned: list
 
 
-def build_terms(cfg, model, dataset, device: torch.device) -> list:
+def build_terms(cfg, model, dataset: FrameSource, device: torch.device) -> list[EventTerm]:
     """The extra tracker terms for a whole ``Config`` (called by
     ``slam.system.build_extra_terms``): [] when ``events.enabled`` is false, else one
-    :class:`EventTerm`."""
+    :class:`SparseEventTerm` or :class:`DenseEventTerm` (``events.loss``)."""
     ev: EventsConfig = cfg.events
     if not ev.enabled:
         return []
+    settings = event_settings(ev)
+    common = dict(tau=ev.rgbd_every, seed=cfg.seed, tracking_iters=cfg.tracking.iters)
+    if settings.loss == "sparse":
+        return [SparseEventTerm(settings, model, dataset.camera, cfg.rendering, dataset, device,
+                                **common)]
     from ..events.generators import build_generator
 
-    settings = resolve_settings(ev)
     gen = build_generator(ev, device)
-    return [EventTerm(settings, model, dataset.camera, cfg.rendering, gen, dataset, device,
-                      tau=ev.rgbd_every, seed=cfg.seed, tracking_iters=cfg.tracking.iters)]
+    return [DenseEventTerm(settings, model, dataset.camera, cfg.rendering, gen, dataset, device,
+                           **common)]
 
 
-__all__ = ["EventSettings", "EventTerm", "EventWindow", "MODE_PRESETS", "accumulation_window",
-           "blurred_target", "build_terms", "default_sigma", "downsample_events",
-           "downsample_image", "event_loss_value", "kernel_plan", "log_intensity_target",
-           "reference_index", "resolve_settings", "selection_plan"]
+__all__ = ["DenseEventTerm", "EventSettings", "EventTerm", "EventWindow", "SparseEventTerm",
+           "accumulation_window", "blurred_target", "build_terms", "default_sigma",
+           "downsample_events", "downsample_image", "event_loss_value", "event_settings",
+           "kernel_plan", "log_intensity_target", "reference_index", "selection_plan"]

@@ -3,12 +3,13 @@
 # weights you trained or have) and their event PNGs. faithful = the authors' code as it ran
 # (GT-depth leak, unblurred term at weight 1 although unblurred_weight is 0 in their YAML,
 # uint8 target, NEAREST down-sampling, best pose by event loss, post-step).
-# Our honest mode: --set events.mode=default (or paper). Needs Replica + a GPU for useful speed.
+# The faithful keys come from events/faithful.yaml (through replica.yaml). Our honest event loss:
+# a file with `inherit_from: [replica/evennicer_office3.yaml, events/default.yaml]` (or events/paper.yaml).
+# Needs Replica + a GPU for useful speed.
 inherit_from: office3.yaml
 events:
   enabled: true
   rgbd_every: 5
-  mode: faithful
   generator: unet
   weight: 0.025
   scale: 0.15

@@ -3,6 +3,8 @@
 # middle_fine.pt (not published: use `--set decoders.geometry=pretrained` for ours) and the
 # authors' event PNGs (or `evennicer events`). NICE-SLAM at full rate:
 # `--set events.enabled=false --set events.rgbd_every=1`. A GPU is needed for useful speed.
+# The event loss: the faithful preset (the authors' code as it ran); keys set below win.
+inherit_from: events/faithful.yaml
 data:
   dataset: replica
 camera:
@@ -60,7 +62,6 @@ mapping:
 events:
   enabled: true
   rgbd_every: 5
-  mode: faithful
   generator: unet
   weight: 0.025
   scale: 0.15

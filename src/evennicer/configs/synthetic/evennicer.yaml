@@ -1,6 +1,6 @@
 # EvenNICER-SLAM on a synthetic scene at CPU size: RGB-D every 5th frame, the event loss on every
-# frame (events from `evennicer events`, beside the scene). The event-loss keys are the mode's
-# (events.mode: default); see slam/event_loss.py.
+# frame (events from `evennicer events`, beside the scene). The event-loss keys are the schema's
+# defaults (configs/events/default.yaml); see slam/event_loss.py.
 inherit_from: synthetic.yaml
 events:
   enabled: true

@@ -4,7 +4,6 @@ inherit_from: nice.yaml
 events:
   enabled: true
   rgbd_every: 3
-  mode: default
   generator: analytic
   weight: 0.025
   scale: 0.15
