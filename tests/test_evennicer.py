@@ -339,8 +339,8 @@ def test_system_run_never_reads_hidden_rgbd(world):
 def test_event_odometry_guess_corrects_a_wrong_rotation(world):
     """The initial guess with ``odometry: rotation`` on the event-only frame T_TEST: from the true pose
     turned by 3 degrees, event odometry against RGB-D frame 5 (its image, depth and pose) brings
-    the rotation back to well under a degree; the translation is extrapolated from RGB-D frames 0
-    and 5. ``odometry: none`` returns the guess unchanged."""
+    the rotation back to well under a degree; the translation is RGB-D frame 5's (held, not
+    the guess's). ``odometry: none`` returns the guess unchanged."""
     _, ds = world
     term = _term(world, mode="default", sparse_pixels=200, odometry="rotation")
     true = ds.poses[T_TEST]
@@ -352,8 +352,9 @@ def test_event_odometry_guess_corrects_a_wrong_rotation(world):
         return np.degrees(Rotation.from_matrix(a[:3, :3].T @ true[:3, :3]).magnitude())
 
     assert rot_err(off) > 2.9 and rot_err(est) < 0.7
-    p0, p5 = ds.poses[0][:3, 3], ds.poses[TAU][:3, 3]
-    np.testing.assert_allclose(est[:3, 3], p5 + (p5 - p0) * (T_TEST - TAU) / TAU, atol=1e-9)
+    p5 = ds.poses[TAU][:3, 3]
+    assert np.linalg.norm(off[:3, 3] - p5) > 1e-3
+    np.testing.assert_allclose(est[:3, 3], p5, atol=1e-9)
     plain = _term(world, mode="default", sparse_pixels=200)
     assert plain.s.odometry == "none"
     np.testing.assert_array_equal(plain.initial_guess(SparseRGBD(ds, TAU, strict=True)[T_TEST],

@@ -14,8 +14,7 @@ from evennicer.geometry import PinholeCamera
 from evennicer.slam import event_odometry as eo
 
 ITERS, ROBUST = eo.ITERS, eo.ROBUST
-anchored_translation, build_levels, event_odometry = (eo.anchored_translation, eo.build_levels,
-                                                      eo.event_odometry)
+build_levels, event_odometry = eo.build_levels, eo.event_odometry
 halve, halve_camera, level_residuals = eo.halve, eo.halve_camera, eo.level_residuals
 
 CAM = PinholeCamera(120, 160, 150.0, 150.0, 79.5, 59.5)
@@ -104,10 +103,3 @@ def test_full_pose_odometry_recovers_rotation_and_translation():
     assert _rot_err_deg(est, m) < 0.5 < _rot_err_deg(rot, m)
     assert np.linalg.norm(est[:3, 3] - m[:3, 3]) < 0.3 * np.linalg.norm(m[:3, 3])
 
-
-def test_anchored_translation_extrapolates_between_rgbd_frames():
-    a, b = np.eye(4), np.eye(4)
-    b[:3, 3] = [0.03, 0.0, -0.06]  # frame 6, three frames after frame 3 at the origin
-    np.testing.assert_allclose(anchored_translation([(3, a), (6, b)], 8), [0.05, 0.0, -0.10])
-    np.testing.assert_allclose(anchored_translation([(0, a), (3, a), (6, b)], 6), b[:3, 3])
-    assert anchored_translation([(6, b)], 7) is None

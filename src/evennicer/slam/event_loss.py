@@ -335,7 +335,6 @@ class EventTerm(TrackerTerm):
         self.n_iters = 1
         self.last_event_loss = float("nan")
         self.init_t: torch.Tensor | None = None
-        self._anchors: list[tuple[int, np.ndarray]] = []  # the last two RGB-D frames' estimates
 
     # -- the loss, per subclass ---------------------------------------------------
     @abstractmethod
@@ -411,9 +410,7 @@ class EventTerm(TrackerTerm):
         from . import event_odometry as eo
 
         init_c2w = np.array(init_c2w, dtype=np.float64)
-        pos = eo.anchored_translation(self._anchors, int(frame.index))
-        if pos is not None:
-            init_c2w[:3, 3] = pos
+        init_c2w[:3, 3] = w.ref_c2w[:3, 3]  # hold the last RGB-D frame's position
         from ..events.generators import log_gray
 
         rgb = torch.as_tensor(np.asarray(w.ref_rgb, dtype=np.float32)).permute(2, 0, 1)[None]
@@ -438,18 +435,11 @@ class EventTerm(TrackerTerm):
             self.window.end_frame(t, rgb)
             self.window.ref_depth = depth
             self.window.ref_c2w = None if c2w_est is None else np.array(c2w_est, np.float64)
-            if c2w_est is not None:
-                self._anchors = [*self._anchors[-1:], (t, np.array(c2w_est, np.float64))]
-
-    def state_dict(self) -> dict:
-        """The odometry's anchors; the window is rebuilt from the dataset on resume (see
-        :meth:`_sync_window`)."""
-        return {"anchors": [(int(t), np.asarray(c).tolist()) for t, c in self._anchors]}
 
     def load_state_dict(self, state: dict) -> None:
+        """Nothing to restore: the window is rebuilt from the dataset on resume (see
+        :meth:`_sync_window`)."""
         self.window = EventWindow(self.tau)
-        self._anchors = [(int(t), np.asarray(c, dtype=np.float64))
-                         for t, c in state.get("anchors", [])]
 
     # -- data ------------------------------------------------------------------
     def _events(self, k: int) -> np.ndarray | None:

@@ -60,21 +60,6 @@ def halve_camera(cam: PinholeCamera) -> PinholeCamera:
     return replace(cam, height=2 * h, width=2 * w).scaled(h, w)
 
 
-def anchored_translation(anchors: list[tuple[int, np.ndarray]], t: int) -> np.ndarray | None:
-    """(3,) camera position of frame t extrapolated at the constant velocity between the last
-    two RGB-D frames' estimates ``anchors`` [(index, c2w (4, 4)), ...] (oldest first); None
-    with fewer than two. The velocity between two tracked RGB-D frames is measured by the map;
-    the one between the frames just before and after an RGB-D frame also holds that frame's
-    correction of the drift, which a constant-speed guess would repeat on every frame after."""
-    if len(anchors) < 2:
-        return None
-    (i0, a), (i1, b) = anchors[-2], anchors[-1]
-    if i1 <= i0:
-        return None
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return b[:3, 3] + (b[:3, 3] - a[:3, 3]) * (t - i1) / (i1 - i0)
-
-
 @dataclass
 class Level:
     """One pyramid level: camera, target L_t (h, w), reference points in the reference camera
@@ -164,5 +149,5 @@ def event_odometry(levels: list[Level], ref_c2w: np.ndarray, init_c2w: np.ndarra
     return out
 
 
-__all__ = ["ITERS", "Level", "ROBUST", "anchored_translation", "build_levels", "event_odometry",
+__all__ = ["ITERS", "Level", "ROBUST", "build_levels", "event_odometry",
            "halve", "halve_camera", "level_residuals"]
