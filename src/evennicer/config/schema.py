@@ -235,7 +235,8 @@ class EventsConfig:
                                  "(1 = every iteration, exact)")
     odometry: str = opt("none", choices=("none", "rotation", "pose"),
                         doc="start each frame's tracking from event odometry against the last "
-                            "RGB-D frame (slam.event_odometry): rotation only, full pose, or none")
+                            "RGB-D frame (slam.event_odometry): rotation only (position held at "
+                            "that frame's), full pose, or none")
     render_depth: str = opt("warp", choices=("gt", "initial", "warp"),
                             doc="event-render samples on event-only frames: gt = the "
                                 "original's leak, initial = depth rendered at the guess, "
