@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 from .common import add_output_args, emit
@@ -59,6 +61,11 @@ def main(args: argparse.Namespace) -> int:
             while True:
                 time.sleep(3600)
         except KeyboardInterrupt:
-            return 0  # the served recording lives in this process: no viewer to flush it to
+            # The served recording lives in this process, so there is nothing to flush or save.
+            # Leave at once: rerun's exit hooks join its servers' threads, and in full test-suite
+            # runs the process outlived a 60 s wait after Ctrl-C.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
     close_recording(rec)
     return 0
