@@ -276,7 +276,9 @@ def test_view_web_serves_the_viewer_until_interrupted(tiny, tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "evennicer", "view", str(tiny["run"]), "--web", "--no-maps",
                           "--web-port", str(web), "--grpc-port", str(grpc)],
                          stdout=subprocess.PIPE, stderr=err, text=True,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                         # SIGINT ignored, as in a background job: Ctrl-C must stop it still
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         first = p.stdout.readline()
         assert first.startswith(f"web viewer: http://localhost:{web}/?url=rerun%2Bhttp%3A%2F%2F"), first

@@ -4,8 +4,7 @@
 from __future__ import annotations
 
 import argparse
-import os
-import sys
+import signal
 import time
 
 from .common import add_output_args, emit
@@ -56,16 +55,15 @@ def main(args: argparse.Namespace) -> int:
             + f" -> {where}" + "".join(f"\nnote: {n}" for n in res["notes"]))
     emit(args, res, text)
     if args.web:
+        # "Ctrl-C stops" must hold even when the parent ignored or blocked SIGINT (both are
+        # inherited: a viewer started from the full test suite never saw its SIGINT)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         say("serving; Ctrl-C stops")
         try:
             while True:
                 time.sleep(3600)
         except KeyboardInterrupt:
-            # The served recording lives in this process, so there is nothing to flush or save.
-            # Leave at once: rerun's exit hooks join its servers' threads, and in full test-suite
-            # runs the process outlived a 60 s wait after Ctrl-C.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(0)
+            return 0  # the served recording lives in this process: no viewer to flush it to
     close_recording(rec)
     return 0
