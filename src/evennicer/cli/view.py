@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     emit(args, res, text)
     if args.web:
         # "Ctrl-C stops" must hold even when the parent ignored or blocked SIGINT (both are
-        # inherited: a viewer started from the full test suite never saw its SIGINT)
+        # inherited, e.g. by a background job of a non-interactive shell)
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         say("serving; Ctrl-C stops")
