@@ -399,10 +399,10 @@ class EventTerm(TrackerTerm):
         return self.window.acc is not None and self.window.ref_rgb is not None
 
     def initial_guess(self, frame, init_c2w: np.ndarray, ref=None) -> np.ndarray:
-        """The pose (4, 4) tracking of frame t starts from: the last RGB-D frame's position with
-        the rotation from event odometry (``events.odometry``, :mod:`.event_odometry`, from
-        ``init_c2w``'s rotation) against that frame, or ``init_c2w`` itself (odometry off,
-        frame 0, no reference depth or pose yet)."""
+        """The pose (4, 4) tracking of frame t starts from: the last RGB-D frame's position and
+        ``init_c2w``'s rotation, refined by event odometry against that frame
+        (``events.odometry``: the rotation, or the full pose; :mod:`.event_odometry`), or
+        ``init_c2w`` itself (odometry off, frame 0, no reference depth or pose yet)."""
         if self.s.odometry == "none" or not self._sync_window(frame, ref):
             return np.asarray(init_c2w, dtype=np.float64)
         w = self.window
