@@ -163,6 +163,24 @@ def test_a_failed_start_leaves_nothing_and_the_rerun_just_works(capsys, scene, t
     assert json.loads((out / "summary.json").read_text())["status"] == "completed"
 
 
+@pytest.mark.parametrize("preset", ["replica/room0", "replica/evennicer_office2"])
+def test_replica_preset_without_nice_slams_weights(capsys, tmp_path, monkeypatch, preset):
+    """The Replica presets load NICE-SLAM's pretrained/middle_fine.pt (decoders.geometry: nice):
+    without it, one line before any data is read, naming the file, where NICE-SLAM publishes it
+    and our bundled decoders as the alternative."""
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "run"
+    rc, _, err = cli(capsys, "run", preset, "--out", out)
+    one_line_error(rc, err, "pretrained/middle_fine.pt", "github.com/cvg/nice-slam",
+                   "--set decoders.geometry=pretrained")
+    assert_nothing_left(out)
+    (tmp_path / "pretrained").mkdir()
+    (tmp_path / "pretrained" / "middle_fine.pt").write_bytes(b"")
+    rc, _, err = cli(capsys, "run", preset, "--out", out)  # with the file: on to the dataset
+    one_line_error(rc, err, "Datasets/Replica/")
+    assert_nothing_left(out)
+
+
 # ------------------------------------------------------------------ the dataset
 def test_eight_bit_depth_png(capsys, copy, tmp_path):
     import cv2

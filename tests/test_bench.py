@@ -112,6 +112,21 @@ def test_bundled_suites_load_and_expand(tmp_path):
     assert rj[0].gt_mesh == "/data/Replica/cull_replica_mesh/room0.ply"
 
 
+def test_replica_dry_run_names_nice_slams_missing_weights(tmp_path, monkeypatch):
+    from evennicer.bench.runner import check_jobs
+
+    monkeypatch.chdir(tmp_path)
+    rep = load_suite("replica")
+    jobs = [j for j in expand_jobs(rep, tmp_path / "bench", root=str(tmp_path)) if j.seed == 0]
+    errors = {e["error"] for e in check_jobs(rep, jobs)}
+    assert len(errors) == 1 and "pretrained/middle_fine.pt: NICE-SLAM's decoder weights not found" in \
+        errors.pop()
+    (tmp_path / "pretrained").mkdir()
+    (tmp_path / "pretrained" / "middle_fine.pt").write_bytes(b"")
+    errors = {e["error"] for e in check_jobs(rep, jobs)}
+    assert errors == {f"{tmp_path / sc.name}: dataset folder is missing" for sc in rep.scenes}
+
+
 def test_hard_suite_is_hand_held_with_four_held_out_presets(tmp_path):
     s = load_suite("hard")
     jobs = expand_jobs(s, tmp_path)

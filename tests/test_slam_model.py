@@ -4,6 +4,7 @@ decoders (parameter counts, stage semantics, NICE-SLAM checkpoint layout)."""
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
@@ -413,15 +414,66 @@ def test_mlp_without_autograd_and_cached_plan_give_the_same_bits():
     torch.testing.assert_close(fine(p, (f_fine, f_mid)), ref + 1.0)
 
 
-def test_load_nice_checkpoint_layout(tmp_path):
+NUMPY1_SCALAR = b"numpy.core.multiarray\nscalar\n"
+NUMPY2_SCALAR = b"numpy._core.multiarray\nscalar\n"
+
+
+def _numpy1_pickle(data: bytes) -> bytes:
+    """A protocol-2 pickle as numpy 1 writes it: the scalar constructor under its numpy-1 name."""
+    data = data.replace(b"c" + NUMPY2_SCALAR, b"c" + NUMPY1_SCALAR)
+    assert b"c" + NUMPY1_SCALAR in data
+    return data
+
+
+def convonet_checkpoint(path, decoder: torch.nn.Module, zip_format: bool, scalar_type) -> None:
+    """A file laid out as NICE-SLAM's pretrained/middle_fine.pt (or coarse.pt): a ConvONet
+    training checkpoint (ConvONet's CheckpointIO.save). 'model' is the whole model's state dict,
+    the point encoder's 'encoder.*' beside 'decoder.*' (middle_fine: 'decoder.coarse.*' = NICE-SLAM's
+    middle decoder, 'decoder.fine.*'), float32 tensors; 'optimizer' its Adam state; 'epoch_it',
+    'it' ints; 'loss_val_best' a numpy float (np.mean of the validation metric). Pickled as with
+    numpy 1 (the published files predate numpy 2), in torch's zip or legacy format."""
+    import io
+    import zipfile
+
+    from torch import nn
+
+    model = nn.Module()
+    model.encoder = nn.ModuleDict({"fc_pos": nn.Linear(3, 64), "fc_c": nn.Linear(32, 32)})
+    model.decoder = decoder
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    for p in model.parameters():
+        p.grad = torch.zeros_like(p)
+    opt.step()  # zero gradients: Adam state, parameters unchanged
+    assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
+    ckpt = {"epoch_it": 412, "it": 300000, "loss_val_best": scalar_type(0.8731),
+            "model": model.state_dict(), "optimizer": opt.state_dict()}
+    if not zip_format:
+        buf = io.BytesIO()
+        torch.save(ckpt, buf, _use_new_zipfile_serialization=False)
+        path.write_bytes(_numpy1_pickle(buf.getvalue()))
+        return
+    torch.save(ckpt, path)
+    with zipfile.ZipFile(path) as z:
+        entries = [(info, z.read(info)) for info in z.infolist()]
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as z:
+        for info, data in entries:
+            z.writestr(info, _numpy1_pickle(data) if info.filename.endswith("/data.pkl") else data)
+
+
+@pytest.mark.parametrize("zip_format", [True, False], ids=["zip", "legacy"])
+@pytest.mark.parametrize("scalar_type", [np.float64, np.float32])
+def test_load_nice_checkpoint_as_published(tmp_path, zip_format, scalar_type):
+    from torch import nn
+
     cfg = DecodersConfig()
     src = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(5))
-    model_sd = {"encoder.conv.weight": torch.zeros(3)}
-    model_sd.update({"decoder.coarse." + k: v for k, v in src.middle.state_dict().items()})
-    model_sd.update({"decoder.fine." + k: v for k, v in src.fine.state_dict().items()})
-    torch.save({"model": model_sd}, tmp_path / "middle_fine.pt")
-    torch.save({"model": {"decoder." + k: v for k, v in src.coarse.state_dict().items()}},
-               tmp_path / "coarse.pt")
+    convonet_checkpoint(tmp_path / "middle_fine.pt", nn.ModuleDict({"coarse": src.middle, "fine": src.fine}),
+                        zip_format, scalar_type)
+    convonet_checkpoint(tmp_path / "coarse.pt", src.coarse, zip_format, scalar_type)
+    # a plain weights_only load refuses the numpy scalar: the file really carries one
+    with pytest.raises(pickle.UnpicklingError, match="numpy.core.multiarray.scalar"):
+        torch.load(tmp_path / "middle_fine.pt", weights_only=True)
     dst = NiceDecoders(cfg, 32, coarse=True, generator=torch.Generator().manual_seed(6))
     assert not torch.equal(dst.middle.embedder._B, src.middle.embedder._B)
     load_nice_checkpoint(dst, tmp_path / "middle_fine.pt", tmp_path / "coarse.pt")
@@ -430,12 +482,16 @@ def test_load_nice_checkpoint_layout(tmp_path):
                                   getattr(dst, name).state_dict().items()):
             assert torch.equal(a, b), (name, k)
     assert not torch.equal(dst.color.embedder._B, src.color.embedder._B)  # colour stays online
+    assert np.dtype not in torch.serialization.get_safe_globals()  # allowed for that load only
 
     # through SceneModel's config switch (a folder holding middle_fine.pt)
     gcfg = GridConfig(bound=[[0, 1], [0, 1], [0, 1]])
     m = SceneModel(gcfg, dataclasses.replace(cfg, geometry="nice", weights=str(tmp_path)), scene_bound(gcfg))
     assert torch.equal(m.decoders.fine.pts_linears[3].weight, src.fine.pts_linears[3].weight)
 
+
+def test_load_nice_checkpoint_errors(tmp_path):
+    dst = NiceDecoders(DecodersConfig(), 32)
     bad = tmp_path / "bad.pt"
     torch.save({"model": {"decoder.foo.weight": torch.zeros(1)}}, bad)
     with pytest.raises(DataError, match="bad.pt"):
@@ -443,5 +499,10 @@ def test_load_nice_checkpoint_layout(tmp_path):
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     with pytest.raises(DataError, match="junk.pt"):
         load_nice_checkpoint(dst, tmp_path / "junk.pt")
-    with pytest.raises(DataError, match="missing.pt"):
+    with pytest.raises(DataError, match="missing.pt: NICE-SLAM's decoder weights not found .*"
+                       "github.com/cvg/nice-slam.*--set decoders.geometry=pretrained"):
         load_nice_checkpoint(dst, tmp_path / "missing.pt")
+    # numpy scalars are allowed, nothing else of numpy (an array needs numpy's _reconstruct)
+    torch.save({"model": {}, "extra": np.zeros(3)}, tmp_path / "array.pt")
+    with pytest.raises(DataError, match="array.pt: not a readable torch checkpoint .*_reconstruct"):
+        load_nice_checkpoint(dst, tmp_path / "array.pt")

@@ -23,9 +23,11 @@ def job_done(job: Job) -> bool:
 
 def check_jobs(suite: Suite, jobs: list[Job]) -> list[dict]:
     """What can be checked without running: each job's config with its overrides (a bad key or
-    value), and that a real scene's dataset folder exists. Returns [{id, error}]."""
+    value), NICE-SLAM's weight file where the config loads it (``decoders.geometry: nice``), and
+    that a real scene's dataset folder exists. Returns [{id, error}]."""
     from ..config import load_config
     from ..errors import EvennicerError
+    from ..slam.model import nice_weight_files
 
     real = {s.name for s in suite.scenes if s.synth is None}
     seen: dict[tuple, str | None] = {}
@@ -34,7 +36,9 @@ def check_jobs(suite: Suite, jobs: list[Job]) -> list[dict]:
         key = (j.config, tuple(j.overrides))
         if key not in seen:
             try:
-                load_config(j.config, j.overrides)
+                cfg = load_config(j.config, j.overrides)
+                if cfg.decoders.geometry == "nice":
+                    nice_weight_files(cfg.decoders, cfg.grid.use_coarse)
                 seen[key] = None
             except EvennicerError as e:
                 seen[key] = str(e)

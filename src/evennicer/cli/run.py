@@ -52,6 +52,10 @@ def main(args) -> int:
     if args.viz_save:
         check_output_path(args.viz_save, folder=False)
     device = select_device(cfg.device)
+    if cfg.decoders.geometry == "nice":  # NICE-SLAM's weights: the file a Replica preset meets first
+        from ..slam.model import nice_weight_files
+
+        nice_weight_files(cfg.decoders, cfg.grid.use_coarse)
     dataset = open_dataset(cfg.camera, cfg.data)
     notes = validate_dataset(dataset)
     if cfg.events.enabled:

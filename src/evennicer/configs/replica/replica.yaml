@@ -1,8 +1,9 @@
 # The paper's full-size Replica settings (reference 1.1): EvenNICER-SLAM, RGB-D every 5th frame,
 # 1200x680. Needs NICE-SLAM's Replica sequences and, for the original decoders, its
-# middle_fine.pt (not published: use `--set decoders.geometry=pretrained` for ours) and the
-# authors' event PNGs (or `evennicer events`). NICE-SLAM at full rate:
-# `--set events.enabled=false --set events.rgbd_every=1`. A GPU is needed for useful speed.
+# middle_fine.pt at ./pretrained/ (from the pretrained/ folder of github.com/cvg/nice-slam; or
+# `--set decoders.geometry=pretrained` for ours) and the authors' event PNGs (or `evennicer events`).
+# NICE-SLAM at full rate: `--set events.enabled=false --set events.rgbd_every=1`. A GPU is needed
+# for useful speed.
 # The event loss: the faithful preset (the authors' code as it ran); keys set below win.
 inherit_from: events/faithful.yaml
 data:

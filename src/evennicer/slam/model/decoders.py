@@ -11,9 +11,11 @@ against the concatenated weights (mathematically identical; fewer small kernels)
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -213,20 +215,46 @@ def split_nice_state(model_sd: dict[str, torch.Tensor], kind: str) -> dict[str, 
     return out
 
 
+# NICE-SLAM's published ``pretrained/middle_fine.pt`` and ``coarse.pt`` are ConvONet training
+# checkpoints (ConvONet's ``CheckpointIO.save``): {'model': the whole model's state dict (its point
+# encoder's ``encoder.*`` and the decoders), 'optimizer': the Adam state, 'epoch_it', 'it': ints,
+# 'loss_val_best': the best validation metric, a numpy float (an ``np.mean``)}. torch's
+# weights_only unpickler refuses numpy scalars; these are the globals one needs, allowed for
+# these files only: numpy's scalar constructor (``numpy.core.multiarray.scalar`` in a pickle
+# written with numpy 1, as the published files were; ``numpy._core.multiarray.scalar`` with
+# numpy 2), ``np.dtype`` and the dtype classes of float32 / float64 (whose state the pickle sets).
+NUMPY_SCALAR_NAMES = ("numpy.core.multiarray.scalar", "numpy._core.multiarray.scalar")
+NICE_SLAM_WEIGHTS = "the pretrained/ folder of https://github.com/cvg/nice-slam"
+
+
+def numpy_scalar_globals() -> list:
+    """The allow-list for :func:`torch.serialization.safe_globals` that lets a weights_only load
+    read numpy float32 / float64 scalars, and nothing else of numpy."""
+    scalar = np.float64(0.0).__reduce__()[0]
+    return ([(scalar, name) for name in NUMPY_SCALAR_NAMES] + [np.dtype]
+            + [type(np.dtype(t)) for t in (np.float32, np.float64)])
+
+
 def load_nice_checkpoint(decoders: NiceDecoders, middle_fine: str | Path,
                          coarse: str | Path | None = None) -> None:
     """Load NICE-SLAM's published ``middle_fine.pt`` (and ``coarse.pt``) into ``decoders``.
 
-    Raises DataError naming the file when it is unreadable or lacks the expected keys/shapes.
+    The files are read with ``weights_only=True``, numpy float scalars allowed
+    (:func:`numpy_scalar_globals`). Raises DataError naming the file when it is missing,
+    unreadable or lacks the expected keys/shapes.
     """
     paths = [("middle_fine", Path(middle_fine))] + ([("coarse", Path(coarse))] if coarse else [])
     for kind, path in paths:
         try:
-            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+            with torch.serialization.safe_globals(numpy_scalar_globals()):
+                ckpt = torch.load(path, map_location="cpu", weights_only=True)
         except FileNotFoundError:
-            raise DataError(f"{path}: decoder weights not found") from None
+            raise DataError(missing_nice_weights(path, kind)) from None
         except Exception as e:  # noqa: BLE001 - any unpickling problem is a bad file
-            raise DataError(f"{path}: not a readable torch checkpoint ({type(e).__name__})") from None
+            refused = re.search(r"GLOBAL (\S+)", str(e))
+            why = (f"it needs {refused.group(1)}, which a weights_only load does not allow" if refused
+                   else f"{type(e).__name__}: {(str(e).strip().splitlines() or [''])[0][:160]}")
+            raise DataError(f"{path}: not a readable torch checkpoint ({why})") from None
         sd = ckpt.get("model", ckpt) if isinstance(ckpt, dict) else None
         if not isinstance(sd, dict):
             raise DataError(f"{path}: expected a dict with a 'model' state dict")
@@ -245,6 +273,13 @@ def load_nice_checkpoint(decoders: NiceDecoders, middle_fine: str | Path,
             except (RuntimeError, KeyError) as e:
                 first = str(e).strip().splitlines()[0][:160]
                 raise DataError(f"{path}: {name} decoder does not match ({first})") from None
+
+
+def missing_nice_weights(path: str | Path, kind: str = "middle_fine") -> str:
+    """The one-line error for a missing NICE-SLAM weight file: where NICE-SLAM publishes it, and
+    our bundled decoders as the alternative."""
+    return (f"{path}: NICE-SLAM's decoder weights not found (decoders.weights); {kind}.pt is in "
+            f"{NICE_SLAM_WEIGHTS}, or use our bundled decoders: --set decoders.geometry=pretrained")
 
 
 def _load_matching(module: nn.Module, sd: dict[str, torch.Tensor]) -> None:

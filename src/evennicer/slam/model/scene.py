@@ -15,7 +15,7 @@ from torch import nn
 
 from ...config.schema import DecodersConfig, GridConfig
 from ...errors import DataError
-from .decoders import NiceDecoders, load_nice_checkpoint
+from .decoders import NiceDecoders, load_nice_checkpoint, missing_nice_weights
 from .grids import FeatureGrids
 from .lookup import normalise, resolve_backend, trilinear
 
@@ -46,12 +46,7 @@ class SceneModel(nn.Module):
         if dec_cfg.geometry == "pretrained":
             load_geometry_weights(self.decoders, dec_cfg.weights)
         elif dec_cfg.geometry == "nice":
-            if not dec_cfg.weights:
-                raise DataError("decoders.weights: geometry 'nice' needs the path of NICE-SLAM's "
-                                "middle_fine.pt (or of the folder holding it)")
-            w = Path(dec_cfg.weights)
-            mf, co = (w / "middle_fine.pt", w / "coarse.pt") if w.is_dir() else (w, w.parent / "coarse.pt")
-            load_nice_checkpoint(self.decoders, mf, co if grid_cfg.use_coarse and co.is_file() else None)
+            load_nice_checkpoint(self.decoders, *nice_weight_files(dec_cfg, grid_cfg.use_coarse))
         self.to(device)
         self.backend = resolve_backend(grid_cfg.lookup, device)
 
@@ -203,6 +198,21 @@ def _autocast(points: torch.Tensor, enabled: bool):
     if not enabled:
         return contextlib.nullcontext()
     return torch.autocast(points.device.type, dtype=torch.bfloat16)
+
+
+def nice_weight_files(dec_cfg: DecodersConfig, use_coarse: bool) -> tuple[Path, Path | None]:
+    """(middle_fine.pt, coarse.pt or None) of ``decoders.geometry: nice``: ``decoders.weights``
+    is the file or the folder holding both; coarse.pt only with ``use_coarse`` and when present.
+    Raises the one-line DataError when middle_fine.pt is missing (``evennicer run`` calls this
+    before it reads the dataset)."""
+    if not dec_cfg.weights:
+        raise DataError("decoders.weights: geometry 'nice' needs the path of NICE-SLAM's "
+                        "middle_fine.pt (or of the folder holding it)")
+    w = Path(dec_cfg.weights)
+    mf, co = (w / "middle_fine.pt", w / "coarse.pt") if w.is_dir() else (w, w.parent / "coarse.pt")
+    if not mf.is_file():
+        raise DataError(missing_nice_weights(mf))
+    return mf, co if use_coarse and co.is_file() else None
 
 
 def load_geometry_weights(decoders: NiceDecoders, path: str | Path | None = None) -> dict:
