@@ -188,3 +188,40 @@ def test_events_cli_on_real_tum_slice_and_attach_raw(tum_slice, tmp_path, capsys
     ref = ds.prepare_events(imgs[k])  # undistorted and cropped as the frames are
     assert ds[2].events.shape == (2, ds.camera.height, ds.camera.width) == ref.shape
     assert abs(int(ds[2].events.sum()) - int(ref.sum())) <= 0.001 * ref.sum() + 5
+
+
+def test_bench_replica_reads_the_authors_pngs_or_our_h5_in_the_scene_folder(tmp_path, capsys):
+    """`bench replica` gives every run ``data.events_path={root}/<scene>/events``: that folder may
+    hold the authors' PNGs or the event_images.h5 that `evennicer events` writes there."""
+    from evennicer.bench.suite import expand_jobs, load_suite
+    from evennicer.config import CameraConfig, DataConfig
+    from evennicer.data import open_dataset
+    from evennicer.errors import DataError
+    from evennicer.events.attach import attach_events
+    from evennicer.events.event_pngs import write_event_pngs
+
+    scene = tmp_path / "room0"
+    replica_folder(scene, n=4)
+    job = next(j for j in expand_jobs(load_suite("replica"), tmp_path / "bench", root=str(tmp_path))
+               if j.scene == "room0" and j.method == "evennicer")
+    events_path = dict(o.split("=", 1) for o in job.overrides)["data.events_path"]
+    assert Path(events_path) == scene / "events"
+    cam = CameraConfig(height=48, width=64, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+
+    def seen() -> list[np.ndarray]:
+        ds = attach_events(open_dataset(cam, DataConfig(dataset="replica", path=str(scene))), events_path)
+        return [ds.events(i) for i in range(len(ds))]
+
+    assert main(["events", str(scene), "--mode", "pairs", "--quiet"]) == 0  # ours
+    ours = EventImages(scene / "events" / "event_images.h5")
+    want = [ours[i] for i in range(4)]
+    assert all(w.sum() > 0 for w in want[1:])
+    for got, w in zip(seen(), want, strict=True):
+        np.testing.assert_array_equal(got, w)
+    (scene / "events" / "event_images.h5").rename(tmp_path / "ours.h5")
+    write_event_pngs(scene / "events", "room0", want)  # the authors' PNGs instead
+    for got, w in zip(seen(), want, strict=True):
+        np.testing.assert_array_equal(got, w)
+    (tmp_path / "ours.h5").rename(scene / "events" / "event_images.h5")
+    with pytest.raises(DataError, match="holds both event_images.h5 and event PNGs"):
+        seen()

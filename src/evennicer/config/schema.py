@@ -53,7 +53,8 @@ class DataConfig:
     dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"),
                        doc="reader: Replica layout, our synthetic layout, or TUM RGB-D")
     path: str = opt("", doc="dataset folder; may be relative to the working directory")
-    events_path: str | None = opt(None, doc="folder/file of event images or raw events")
+    events_path: str | None = opt(None, doc="event_images.h5, a folder holding it or the "
+                                  "authors' PNGs, or a raw event file")
     start: int = opt(0, lo=0, doc="first frame index used")
     num_frames: int | None = opt(None, lo=1, doc="None = all frames")
     stride: int = opt(1, lo=1, doc="use every stride-th frame")

@@ -17,6 +17,8 @@ from .event_pngs import list_event_pngs, read_event_png
 from .images import integrate
 from .raw_readers import H5_SUFFIXES, read_events
 
+EVENT_IMAGES = "event_images.h5"  # the file name `evennicer events` writes
+
 
 def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int, int]) -> np.ndarray:
     """Sum of raw event images a+1..b (events of the raw frames after a up to b)."""
@@ -29,7 +31,8 @@ def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int,
 def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     """Give ``dataset`` an ``event_source(i) -> (2, h, w)`` for its frames and return it.
 
-    ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file
+    ``path``: an ``event_images.h5``, a folder holding one (what ``evennicer events`` writes
+    into ``<dataset>/events/``) or the authors' PNGs (not both), or a raw event file
     (integrated over (t_{i-1}, t_i] between the dataset's timestamps); default
     ``dataset.root / "events" / "event_images.h5"``.
 
@@ -49,7 +52,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     if path is None:
         if root is None:
             raise DataError("attach_events: dataset has no root folder; pass the event path")
-        path = Path(root) / "events" / "event_images.h5"
+        path = Path(root) / "events" / EVENT_IMAGES
     path = Path(path)
     if not path.exists():
         if default:
@@ -57,6 +60,11 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
                             "(or set data.events_path to a recording's events)")
         raise DataError(f"{path}: data.events_path does not exist (expected an event_images.h5, a "
                         "folder of event PNGs or a raw event file)")
+    if path.is_dir() and (path / EVENT_IMAGES).is_file():
+        if list_event_pngs(path):
+            raise DataError(f"{path}: holds both {EVENT_IMAGES} and event PNGs; set "
+                            f"data.events_path to {path / EVENT_IMAGES} or to a folder of PNGs only")
+        path = path / EVENT_IMAGES
     raw = dataset.raw_camera
     raw_hw = (int(raw.height), int(raw.width))
     out_hw = (int(dataset.camera.height), int(dataset.camera.width))
