@@ -4,7 +4,8 @@ Association as the benchmark's ``associate.py``: for every RGB timestamp the nea
 ground-truth timestamps within ``data.tum_max_dt`` (0.02 s), each used once, greedy by time
 difference. Depth PNG / 5000 (``camera.png_depth_scale``). Ground truth ``tx ty tz qx qy qz qw``
 is world-from-camera (OpenCV convention); poses are kept in the benchmark's world frame.
-Colour and depth are undistorted with the configured OpenCV distortion.
+Colour and depth are undistorted with the configured OpenCV distortion. Where and why this
+differs from NICE-SLAM's TUM reader: docs/design.md, "Choices and why".
 """
 
 from __future__ import annotations
