@@ -50,14 +50,20 @@ class CameraConfig:
 
 @dataclass
 class DataConfig:
-    dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"),
-                       doc="reader: Replica layout, our synthetic layout, or TUM RGB-D")
+    dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum", "rpg", "rpg_event",
+                                             "rpg_event_dense"),
+                       doc="reader: Replica layout, our synthetic layout, TUM RGB-D, or an RPG "
+                           "DAVIS346 recording (rpg; rpg_event / rpg_event_dense: with its event PNGs)")
     path: str = opt("", doc="dataset folder; may be relative to the working directory")
-    events_path: str | None = opt(None, doc="folder/file of event images or raw events")
+    events_path: str | None = opt(None, doc="folder/file of event images or raw events; null = "
+                                            "<path>/events/event_images.h5 (rpg_event*: "
+                                            "<path>/../../RPG_event/<recording>[_density{d}])")
     start: int = opt(0, lo=0, doc="first frame index used")
     num_frames: int | None = opt(None, lo=1, doc="None = all frames")
     stride: int = opt(1, lo=1, doc="use every stride-th frame")
     tum_max_dt: float = opt(0.02, lo=0.0, doc="TUM association: max |t_rgb - t_other| in s")
+    density: int = opt(1, lo=1, doc="rpg_event_dense: event images (and traj_density{d}.txt poses) "
+                                    "per frame interval, d")
 
 
 @dataclass

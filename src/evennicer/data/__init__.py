@@ -3,9 +3,11 @@
 from ..config import CameraConfig, DataConfig
 from .frame import Dataset, Frame, FrameSource, SparseRGBD
 from .replica import ReplicaDataset, SyntheticDataset, camera_from_config
+from .rpg import RPGDataset, RPGDenseDataset, RPGEventDataset
 from .tum import TUMDataset
 
-READERS = {"replica": ReplicaDataset, "synthetic": SyntheticDataset, "tum": TUMDataset}
+READERS = {"replica": ReplicaDataset, "synthetic": SyntheticDataset, "tum": TUMDataset,
+           "rpg": RPGDataset, "rpg_event": RPGEventDataset, "rpg_event_dense": RPGDenseDataset}
 
 
 def open_dataset(camera: CameraConfig, data: DataConfig) -> Dataset:
@@ -13,5 +15,6 @@ def open_dataset(camera: CameraConfig, data: DataConfig) -> Dataset:
     return READERS[data.dataset](camera, data)
 
 
-__all__ = ["Dataset", "Frame", "FrameSource", "READERS", "ReplicaDataset", "SparseRGBD", "SyntheticDataset",
-           "TUMDataset", "camera_from_config", "open_dataset"]
+__all__ = ["Dataset", "Frame", "FrameSource", "READERS", "RPGDataset", "RPGDenseDataset", "RPGEventDataset",
+           "ReplicaDataset", "SparseRGBD", "SyntheticDataset", "TUMDataset", "camera_from_config",
+           "open_dataset"]

@@ -9,7 +9,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 from ..geometry import PinholeCamera
 
 
@@ -46,6 +46,9 @@ class Dataset:
     """
 
     name = "dataset"
+    #: False where the depth files are on the undistorted grid already (RPG: rendered offline
+    #: with the pinhole camera), so only colour and events are undistorted.
+    undistort_depth = True
 
     def __init__(self, raw_camera: PinholeCamera, crop_edge: int = 0, resize: list[int] | None = None,
                  depth_max: float | None = None):
@@ -81,7 +84,8 @@ class Dataset:
     def _prepare(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._maps is not None:
             rgb = cv2.remap(rgb, *self._maps, cv2.INTER_LINEAR)
-            depth = cv2.remap(depth, *self._maps, cv2.INTER_NEAREST)
+            if self.undistort_depth:
+                depth = cv2.remap(depth, *self._maps, cv2.INTER_NEAREST)
         e = self.crop_edge
         if e:
             rgb, depth = rgb[e:-e, e:-e], depth[e:-e, e:-e]
@@ -175,6 +179,11 @@ class SparseRGBD:
     def __init__(self, dataset: Dataset, tau: int, strict: bool = False):
         self.dataset = dataset
         self.tau = int(tau)
+        step = int(getattr(dataset, "rgbd_step", 1))  # a reader with RGB-D on every step-th frame
+        if self.tau % step:
+            raise ConfigError(f"events.rgbd_every={self.tau} is not a multiple of data.density="
+                              f"{step}: {getattr(dataset, 'name', 'the dataset')} has RGB-D only on "
+                              f"every {step}-th frame")
         self.strict = strict
         self.camera = dataset.camera
         self.timestamps = dataset.timestamps
@@ -205,7 +214,7 @@ class SparseRGBD:
 
     def ground_truth(self, i: int) -> Frame:
         """Frame ``i`` of the wrapped dataset, its RGB-D unhidden (strict or not)."""
-        return self.dataset[i]
+        return self.dataset.ground_truth(i)
 
 
 def check_sizes(path: str, rgb: np.ndarray, depth: np.ndarray) -> None:

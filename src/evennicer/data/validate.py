@@ -93,7 +93,9 @@ def validate_dataset(ds) -> list[str]:
         return notes
     cam = ds.raw_camera
     want = (int(cam.width), int(cam.height))
-    for i in range(n):
+    step = int(getattr(ds, "rgbd_step", 1))  # rpg_event_dense: RGB-D on every step-th frame
+    rgbd = list(range(0, n, step))
+    for i in rgbd:
         cpath, dpath = (Path(p) for p in files(i))
         size, _ = _open_header(cpath, "image")
         if size != want:
@@ -111,7 +113,8 @@ def validate_dataset(ds) -> list[str]:
                             f"{size[0]}x{size[1]}; expected the same size")
     scale = float(getattr(ds, "depth_scale", 1.0))
     meds = []
-    for i in sample_indices(n):
+    sample = [rgbd[k] for k in sample_indices(len(rgbd))]
+    for i in sample:
         cpath, dpath = (Path(p) for p in files(i))
         _decode_fully(cpath, "image")
         _decode_fully(dpath, "depth")
@@ -121,13 +124,13 @@ def validate_dataset(ds) -> list[str]:
             meds.append((float(np.median(valid)), dpath))
     if not meds:
         raise DataError(f"{Path(files(0)[1]).parent}: no valid depth (all zero) in the "
-                        f"{len(sample_indices(n))} frames checked")
+                        f"{len(sample)} frames checked")
     lo, hi = DEPTH_RANGE
     for med, dpath in meds:
         if not lo <= med <= hi:
             raise DataError(f"{dpath}: median depth {med:.3g} m at camera.png_depth_scale={scale:g}, "
                             f"expected {lo:g}-{hi:g} m (is camera.png_depth_scale right? Replica "
-                            "6553.5, TUM 5000)")
-    notes.append(f"dataset checked: {n} frames' files and headers, {len(sample_indices(n))} frames "
+                            "6553.5, TUM 5000, RPG 1000)")
+    notes.append(f"dataset checked: {len(rgbd)} frames' files and headers, {len(sample)} frames "
                  "decoded in full")
     return notes

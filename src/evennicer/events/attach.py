@@ -31,7 +31,9 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
 
     ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file
     (integrated over (t_{i-1}, t_i] between the dataset's timestamps); default
-    ``dataset.root / "events" / "event_images.h5"``.
+    ``dataset.default_events_path`` where the reader has one (RPG), else
+    ``dataset.root / "events" / "event_images.h5"``. A reader may list and read its PNG folder
+    itself (``list_event_files(folder)``, ``read_event_file(path)``: the RPG layout).
 
     Frames and events are matched by time, never by position: an ``event_images.h5`` with
     timestamps is looked up by each frame's timestamp (a frame without an event image within
@@ -47,11 +49,16 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     root = getattr(dataset, "root", None)
     default = path is None
     if path is None:
+        path = getattr(dataset, "default_events_path", None)  # a reader's own layout (RPG)
+    if path is None:
         if root is None:
             raise DataError("attach_events: dataset has no root folder; pass the event path")
         path = Path(root) / "events" / "event_images.h5"
     path = Path(path)
     if not path.exists():
+        hint = getattr(dataset, "events_hint", None)
+        if default and hint:
+            raise DataError(f"{path}: no event images ({hint})")
         if default:
             raise DataError(f"{path}: no event images; simulate them with `evennicer events {root}` "
                             "(or set data.events_path to a recording's events)")
@@ -66,7 +73,9 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     prepared = False
 
     if path.is_dir():
-        files = list_event_pngs(path)
+        # a reader with its own PNG layout (RPG: *.png, RGB = [pos, neg, 0]) lists and reads them
+        files = getattr(dataset, "list_event_files", list_event_pngs)(path)
+        read_png = getattr(dataset, "read_event_file", read_event_png)
         raw_ids = _frame_ids(dataset)
         need = int(raw_ids.max()) if n else 0
         if len(files) < need:
@@ -74,7 +83,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
                             "(one per frame pair)")
 
         def get_raw(k: int) -> np.ndarray:
-            return read_event_png(files[k - 1])
+            return read_png(files[k - 1])
 
         raw_source = "png"
     elif path.suffix.lower() in H5_SUFFIXES and _is_event_images_h5(path):
