@@ -386,3 +386,29 @@ def test_preset_opens_an_rpg_recording_with_only_the_data_path(name, davis_expor
     sparse = SparseRGBD(ds, cfg.events.rgbd_every)
     assert len(sparse) == (3 if name != "rpg_event_dense" else 9)
     assert sparse[0].rgb.shape == (260, 346, 3)
+
+
+def test_a_tiny_evennicer_run_on_a_dense_recording_completes(tmp_path):
+    """`evennicer run rpg/rpg_event_dense` end to end (reduced sizes): the dense frames, events
+    and the faithful preset's placeholder depth on event-only frames go through the SLAM loop."""
+    import json
+
+    from evennicer.cli.main import main
+
+    exp = export_rpg(ToyScene(3), tmp_path / "Datasets", recording="recording3", densities=(4,),
+                     supersample=1)
+    tiny = ["rendering.n_samples=8", "rendering.n_surface=4", "tracking.iters=3",
+            "tracking.pixels=200", "tracking.ignore_edge_w=4", "tracking.ignore_edge_h=4",
+            "mapping.iters=3", "mapping.iters_first=40", "mapping.pixels=96",
+            "mapping.color_refine=false", "output.mesh=false", "grid.bound=null",
+            "decoders.geometry=pretrained", "decoders.weights=null", "events.scale=0.5",
+            "events.rgbd_every=8", "mapping.every_frame=8", "device=cpu"]
+    args = ["run", "rpg/rpg_event_dense", "--out", str(tmp_path / "run"), "--quiet", "--set",
+            f"data.path={exp.path}"]
+    for o in exp.overrides + tiny:
+        args += ["--set", o]
+    assert main(args) == 0
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert (s["status"], s["frames_processed"], s["tau"]) == ("completed", 9, 8)
+    log = (tmp_path / "run" / "log.txt").read_text()
+    assert "recording3_density4" in log  # the events checked came from the dense folder
