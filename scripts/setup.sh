@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up evennicer in ./.venv: the one system library Open3D needs (libusb-1.0), then the package
 # with the CPU build of torch pinned by constraints.txt, and the rerun viewer (the `viz` extra; the
-# tests read its recordings). `scripts/setup.sh dev` adds the test tools.
+# tests read its recordings). `scripts/setup.sh dev` adds the test tools (and dv-processing, which
+# writes the AEDAT4 files the tests read).
 # GPU users: install a CUDA torch into .venv first and set EVENNICER_NO_CONSTRAINTS=1.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -57,7 +57,7 @@ def main(args) -> int:
     if cfg.events.enabled:
         from ..events.attach import attach_events, check_event_source
 
-        attach_events(dataset, cfg.data.events_path)
+        attach_events(dataset, cfg.data.events_path, topic=cfg.data.events_topic)
         notes += check_event_source(dataset)
     dataset.notes = notes
     viewer = None

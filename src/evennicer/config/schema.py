@@ -53,7 +53,10 @@ class DataConfig:
     dataset: str = opt("synthetic", choices=("replica", "synthetic", "tum"),
                        doc="reader: Replica layout, our synthetic layout, or TUM RGB-D")
     path: str = opt("", doc="dataset folder; may be relative to the working directory")
-    events_path: str | None = opt(None, doc="folder/file of event images or raw events")
+    events_path: str | None = opt(None, doc="folder/file of event images or raw events (also a "
+                                            "ROS 1/2 bag or an AEDAT4 file)")
+    events_topic: str | None = opt(None, doc="ROS bag in events_path: its dvs_msgs/EventArray "
+                                             "topic; None = the bag's only one")
     start: int = opt(0, lo=0, doc="first frame index used")
     num_frames: int | None = opt(None, lo=1, doc="None = all frames")
     stride: int = opt(1, lo=1, doc="use every stride-th frame")

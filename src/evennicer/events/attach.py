@@ -15,7 +15,7 @@ from ..errors import DataError
 from .event_images_h5 import EventImages
 from .event_pngs import list_event_pngs, read_event_png
 from .images import integrate
-from .raw_readers import H5_SUFFIXES, read_events
+from .raw_readers import H5_SUFFIXES, is_recording, read_events
 
 
 def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int, int]) -> np.ndarray:
@@ -26,12 +26,14 @@ def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int,
     return out
 
 
-def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
+def attach_events(dataset: Any, path: str | Path | None = None, topic: str | None = None) -> Any:
     """Give ``dataset`` an ``event_source(i) -> (2, h, w)`` for its frames and return it.
 
-    ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file
-    (integrated over (t_{i-1}, t_i] between the dataset's timestamps); default
-    ``dataset.root / "events" / "event_images.h5"``.
+    ``path``: an ``event_images.h5``, a folder of the authors' PNGs, or a raw event file or
+    recording (a ROS bag: its dvs_msgs/EventArray ``topic``, default its only one; AEDAT4),
+    integrated over (t_{i-1}, t_i] between the dataset's timestamps; default
+    ``dataset.root / "events" / "event_images.h5"``. A recording must come from a sensor of
+    the frames' raw size (events are used on the frames' own grid).
 
     Frames and events are matched by time, never by position: an ``event_images.h5`` with
     timestamps is looked up by each frame's timestamp (a frame without an event image within
@@ -56,7 +58,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
             raise DataError(f"{path}: no event images; simulate them with `evennicer events {root}` "
                             "(or set data.events_path to a recording's events)")
         raise DataError(f"{path}: data.events_path does not exist (expected an event_images.h5, a "
-                        "folder of event PNGs or a raw event file)")
+                        "folder of event PNGs, a raw event file, a ROS bag or an AEDAT4 file)")
     raw = dataset.raw_camera
     raw_hw = (int(raw.height), int(raw.width))
     out_hw = (int(dataset.camera.height), int(dataset.camera.width))
@@ -65,7 +67,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     src_hw = raw_hw
     prepared = False
 
-    if path.is_dir():
+    if path.is_dir() and not is_recording(path):
         files = list_event_pngs(path)
         raw_ids = _frame_ids(dataset)
         need = int(raw_ids.max()) if n else 0
@@ -92,7 +94,7 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
         get_raw = imgs.__getitem__
         raw_source = "h5"
     else:
-        ev = read_events(path, height=raw_hw[0], width=raw_hw[1])
+        ev = _read_raw(path, raw_hw, topic)
         raw_source = "raw"
         dataset.event_info = {"path": path, "kind": "raw", "t": ev.t}
 
@@ -116,6 +118,21 @@ def attach_events(dataset: Any, path: str | Path | None = None) -> Any:
     if raw_source != "raw":
         dataset.event_info = {"path": path, "kind": raw_source}
     return dataset
+
+
+def _read_raw(path: Path, raw_hw: tuple[int, int], topic: str | None):
+    """A raw event file or recording, checked against the frames' raw size. A recording states
+    its sensor size, which must be the frames' (events are integrated on the frames' grid)."""
+    if not is_recording(path):
+        return read_events(path, height=raw_hw[0], width=raw_hw[1], topic=topic)
+    ev = read_events(path, topic=topic)
+    if ev.height is not None and ev.width is not None and (ev.height, ev.width) != raw_hw:
+        raise DataError(f"{path}: events from a {ev.width}x{ev.height} sensor, the frames are "
+                        f"{raw_hw[1]}x{raw_hw[0]} (expected an event camera of the frames' size)")
+    if len(ev) and (int(ev.x.max()) >= raw_hw[1] or int(ev.y.max()) >= raw_hw[0]):
+        raise DataError(f"{path}: events up to (x={int(ev.x.max())}, y={int(ev.y.max())}) lie outside "
+                        f"the frames' {raw_hw[1]}x{raw_hw[0]} pixels (the recording states no sensor size)")
+    return ev
 
 
 def check_event_source(dataset: Any, sample: int = 8) -> list[str]:

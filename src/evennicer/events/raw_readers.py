@@ -4,7 +4,9 @@ ECD text (``t x y p`` per line, t in seconds, p 0/1), DSEC-layout HDF5 (``events
 in microseconds relative to ``t_offset``, ``ms_to_idx``), NumPy ``.npz`` (arrays x, y, t, p) or
 ``.npy`` (a structured array with fields x, y, t, p, or an (N, 4) array with columns x, y, t, p).
 In ``.npy``/``.npz`` a float ``t`` is seconds and an integer ``t`` is microseconds. Polarities 0/1
-or -1/+1 become int8 -1/+1.
+or -1/+1 become int8 -1/+1. Recordings: ROS 1 ``.bag`` and ROS 2 bags (a folder with
+``metadata.yaml``, ``.mcap``, ``.db3``) with a ``dvs_msgs/EventArray`` topic (:mod:`.bags`), and
+AEDAT4 (``.aedat4``, :mod:`.aedat4`); both give their sensor size and are read chunk by chunk.
 
 Bad input raises a one-line :class:`DataError` naming the file: an empty file, negative or
 non-finite timestamps, timestamps that decrease (``sort=True`` sorts them, stably, for callers of
@@ -25,14 +27,37 @@ from .eventset import Events
 H5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 
 
-def read_events(path: str | Path, *, height: int | None = None, width: int | None = None,
-                sort: bool = False, clip: bool = False) -> Events:
-    """Read a raw event file (ECD text, DSEC HDF5, .npy, .npz) -> :class:`Events` (sorted by t).
+def is_recording(path: str | Path) -> bool:
+    """A ROS bag (ROS 1 file, ROS 2 folder or storage file) or an AEDAT4 file, by its name."""
+    from .aedat4 import is_aedat4
+    from .bags import is_bag
 
-    height/width: the sensor size, if known (an HDF5 written by us stores it). ``sort``: sort
-    unsorted timestamps instead of failing. ``clip``: drop events outside the sensor instead of
-    failing."""
+    return is_bag(path) or is_aedat4(path)
+
+
+def read_events(path: str | Path, *, height: int | None = None, width: int | None = None,
+                sort: bool = False, clip: bool = False, topic: str | None = None) -> Events:
+    """Read a raw event file (ECD text, DSEC HDF5, .npy, .npz, a ROS bag, AEDAT4) ->
+    :class:`Events` (sorted by t).
+
+    height/width: the sensor size, if known (an HDF5 written by us, a bag and an AEDAT4 file
+    store it; given values win). ``sort``: sort unsorted timestamps instead of failing. ``clip``:
+    drop events outside the sensor instead of failing. ``topic``: a bag's dvs_msgs/EventArray
+    topic (default: its only one)."""
     p = Path(path)
+    if is_recording(p):
+        from .aedat4 import is_aedat4, read_aedat4_events
+        from .bags import read_bag_events
+
+        if topic is not None and is_aedat4(p):
+            raise DataError(f"{p}: an AEDAT4 file has no topics (data.events_topic is for ROS bags)")
+        ev = read_aedat4_events(p) if is_aedat4(p) else read_bag_events(p, topic)
+        height = height if height is not None else ev.height
+        width = width if width is not None else ev.width
+        return _validated(p, ev.x, ev.y, ev.t, ev.p, height, width, sort, clip)
+    if topic is not None:
+        raise DataError(f"{p}: data.events_topic is for ROS bags, this is not one (.bag, .mcap, "
+                        ".db3 or a folder with metadata.yaml)")
     if not p.is_file():
         raise DataError(f"{p}: event file is missing")
     if p.stat().st_size == 0:
