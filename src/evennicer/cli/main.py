@@ -14,7 +14,8 @@ from ..errors import EvennicerError
 COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("info", "show versions, the compute device and whether CUDA is usable"),
     "synth": ("synth", "generate a procedural Replica-like scene with ground truth"),
-    "events": ("events", "simulate the events of a sequence (ESIM) and store them beside it"),
+    "events": ("events", "simulate the events of a sequence (ESIM) and store them beside it, or "
+                         "convert a recording (ROS bag, AEDAT4) into a dataset folder"),
     "train-eventnet": ("train_eventnet", "train the Event-Net U-Net on simulated events"),
     "pretrain-decoders": ("pretrain_decoders", "pretrain the middle/fine geometry decoders"),
     "run": ("run", "run NICE-SLAM / EvenNICER-SLAM on a dataset, writing a run directory"),

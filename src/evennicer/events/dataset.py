@@ -25,6 +25,13 @@ import numpy as np
 
 from ..config import Config, SimulatorConfig
 from ..errors import DataError, RunError
+from .bags import BAG_STORAGES, ros_version
+
+BAG_EVENTS = "/dvs/events"
+BAG_RGB = "/camera/image_raw"
+BAG_DEPTH = "/camera/depth/image_raw"
+BAG_CAMERA_INFO = "/camera/camera_info"
+BAG_POSE = "/camera/pose"
 
 MODES = ("stream", "pairs")
 SOURCES = ("auto", "scene", "frames")
@@ -129,11 +136,29 @@ def write_preview(counts: list[np.ndarray], labels: list[str], path: Path) -> No
             raise DataError(f"{path}: cannot write preview")
 
 
+def _bag_frame(bagw: Any, i: int, t: float, events: Any, h: int, w: int, bag_frame: Any,
+               camera: Any) -> None:
+    """Frame i into the bag: the events of (t_{i-1}, t_i], then (camera info with frame 0) the
+    colour image, depth and pose at t_i."""
+    if events is not None and len(events):
+        bagw.events(BAG_EVENTS, events, h, w)
+    rgb, depth, c2w = bag_frame(i)
+    if i == 0 and camera is not None:
+        bagw.camera_info(BAG_CAMERA_INFO, t, int(camera.height), int(camera.width), camera.K,
+                         tuple(camera.distortion))
+    bagw.image(BAG_RGB, t, rgb)
+    if depth is not None:
+        bagw.image(BAG_DEPTH, t, np.asarray(depth, np.float32))
+    if c2w is not None:
+        bagw.pose(BAG_POSE, t, c2w)
+
+
 def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: str | Path | None = None,
                      mode: str = "stream", upsample: int | None = None, source: str = "auto",
                      num_frames: int | None = None, esim_py: bool = False, grid: str = "sensor",
                      run_config: Config | None = None, png: bool = False, force: bool = False,
-                     progress: bool = True) -> DatasetEvents:
+                     progress: bool = True, bag: str | Path | None = None,
+                     bag_storage: str = "sqlite3") -> DatasetEvents:
     """Simulate the events of the dataset folder ``dataset`` and write them to ``out``.
 
     simulator: the ESIM settings (``upsample`` replaces its ``upsample`` on a copy; the caller's
@@ -144,7 +169,13 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     refractory quirk). grid: frame files on the ``sensor``'s own pixels, or as a ``run`` with
     ``run_config`` reads them (its camera and data sections: TUM association, undistortion, crop,
     ``camera.resize``). png: also the authors' PNG event images. force: overwrite existing output
-    files. progress: a progress bar on stderr.
+    files. progress: a progress bar on stderr. bag: also write a ROS bag (``.bag``: ROS 1, else
+    a ROS 2 bag folder of ``bag_storage`` sqlite3 or mcap; stream mode only) with the events
+    (``dvs_msgs/EventArray`` on :data:`BAG_EVENTS`, one or more messages per frame interval) and
+    the frames (``sensor_msgs/Image`` rgb8 on :data:`BAG_RGB`), and where known the camera
+    (``sensor_msgs/CameraInfo``, :data:`BAG_CAMERA_INFO`, with the first frame), the poses
+    (``geometry_msgs/PoseStamped``, :data:`BAG_POSE`: a synthetic scene's, or the run grid's
+    ground truth) and depth (32FC1 m on :data:`BAG_DEPTH`, run grid only).
 
     Every output file is written atomically (an exception, SIGTERM turned into SystemExit
     included, leaves none of them half-written)."""
@@ -169,6 +200,10 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
         raise DataError(f"--num-frames: expected N >= 1, got {num_frames}")
     if esim_py and mode != "pairs":
         raise DataError("--esim-py: only with --mode pairs (it reproduces the authors' per-pair use)")
+    if bag is not None and mode != "stream":
+        raise DataError("--bag: needs --mode stream (a bag holds the raw events)")
+    if bag is not None and bag_storage not in BAG_STORAGES:
+        raise DataError(f"--bag-storage: expected one of {', '.join(BAG_STORAGES)}, got {bag_storage!r}")
     root = Path(dataset)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder is missing")
@@ -181,6 +216,10 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
                                                             else [])
     if existing and not force:
         raise RunError(f"{out}: {', '.join(existing)} exist already (use --force to overwrite)")
+    if bag is not None:
+        check_output_path(bag, folder=ros_version(bag) == 2)
+        if Path(bag).exists() and not force:
+            raise RunError(f"{bag}: exists already (use --force to overwrite)")
 
     scene = None
     if esim_py and source == "scene":
@@ -206,6 +245,16 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
         h, w = cam.height, cam.width
         it = iter_scene_events(scene, cam, ts, sim, mode, supersample=int(meta.get("supersample", 2)))
         kind, source = "synthetic", "scene"
+        rgb_files = frame_list(root)[0] if (root / "results").is_dir() else []
+        bag_cam = cam
+
+        def bag_frame(i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+            c2w = np.asarray(scene.pose_at(float(ts[i])), dtype=np.float64)
+            img = read_rgb(rgb_files[i]) if i < len(rgb_files) else None
+            if img is None or img.shape[:2] != (h, w):  # no frame file of the scene's size: render it
+                rgb = scene.render(c2w, cam, supersample=int(meta.get("supersample", 2)))[0]
+                img = np.rint(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+            return img, None, c2w
     elif grid == "run":
         if run_config is None:
             raise DataError("--grid run: needs --config (the run's config: its camera and data "
@@ -221,6 +270,12 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
         def frame(i: int) -> np.ndarray:  # the reader's float RGB is uint8 / 255: undo it exactly
             return np.rint(ds[i].rgb * 255.0).astype(np.uint8)
 
+        bag_cam = ds.camera
+
+        def bag_frame(i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+            f = ds[i]
+            return np.rint(f.rgb * 255.0).astype(np.uint8), f.depth, f.c2w
+
         it = iter_frames_events(frame, ts, sim, mode, esim_py=esim_py)
         source = "frames"
     else:
@@ -235,6 +290,11 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
                 raise DataError(f"{files[i]}: image is {img.shape[1]}x{img.shape[0]}, the first frame "
                                 f"is {w}x{h}")
             return img
+
+        bag_cam = None
+
+        def bag_frame(i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+            return frame(i), None, None
 
         it = iter_frames_events(frame, ts, sim, mode, esim_py=esim_py)
         source = "frames"
@@ -256,7 +316,12 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
             old.unlink()
     with EventImageWriter(out / "event_images.h5", ts, h, w, attrs=attrs) as imgs:
         stream = EventStreamWriter(out / "events.h5", h, w, attrs=attrs) if mode == "stream" else None
+        bagw = None
         try:
+            if bag is not None:
+                from .bags import BagWriter
+
+                bagw = BagWriter(bag, storage=bag_storage, force=force)
             for r in tqdm(it, total=n, desc=f"events {root.name}", unit="frame", disable=not progress):
                 imgs.write(r.index, r.counts)
                 total_samples += r.samples
@@ -270,17 +335,23 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
                     prev_labels.append(f"({r.index - 1},{r.index}]" if r.index else "frame 0")
                 if png and r.index > 0:
                     write_event_png(png_dir / event_png_name(root.name, r.index - 1), r.counts)
+                if bagw is not None:
+                    _bag_frame(bagw, r.index, float(ts[r.index]), r.events, h, w, bag_frame, bag_cam)
             imgs.f.attrs["samples"] = total_samples
             if stream is not None:
                 stream.f.attrs["samples"] = total_samples
                 stream.close()
+            if bagw is not None:
+                bagw.close()
         except BaseException:
             if stream is not None:
                 stream.abort()
+            if bagw is not None:
+                bagw.abort()
             raise
     write_preview(prev_counts, prev_labels, out / "preview.png")
     secs = time.perf_counter() - t_start
-    files_out = [str(out / nm) for nm in names]
+    files_out = [str(out / nm) for nm in names] + ([str(bag)] if bag is not None else [])
     return DatasetEvents(dataset=str(root), kind=kind, source=source, mode=mode, frames=n, height=h,
                          width=w, events=total_events, samples=total_samples,
                          sampling=attrs["sampling"], seconds=secs, out=str(out),
