@@ -82,6 +82,12 @@ def test_event_array_bytes_equal_rosbags_serialiser_both_ways(ros):
             np.testing.assert_array_equal(m.y, ev.y)
             np.testing.assert_array_equal(m.p, (ev.p > 0).astype(np.uint8))
             np.testing.assert_allclose(m.t, ev.t, rtol=0, atol=1e-9)
+            # the first k events as a message of its own, as rosbags decodes it
+            head = bags.head_event_array(ref, ros, 2)
+            deser = store.deserialize_ros1 if ros == 1 else store.deserialize_cdr
+            got = deser(head, bags.EVENT_ARRAY).events
+            assert [(e.x, e.y, e.polarity) for e in got] == [
+                (int(ev.x[i]), int(ev.y[i]), bool(ev.p[i] > 0)) for i in range(min(2, n))]
     if ros == 2:  # big-endian CDR is read too
         ev = random_events(5, seed=9)
         big = rosbags_serialize(store, 2, rosbags_event_array(store, 2, ev, 1.0, "xy"), bags.EVENT_ARRAY,
@@ -287,6 +293,26 @@ def test_reader_errors_name_the_bag_and_topic(tmp_path):
     with pytest.raises(DataError, match=r"noev.bag: no dvs_msgs/EventArray topic "
                                         r".*/x \(geometry_msgs/PoseStamped\)"):
         read_events(empty)
+
+
+def test_bag_events_are_checked_chunk_by_chunk(tmp_path):
+    late, early = random_events(300, seed=1, t0=5.0), random_events(200, seed=2, t0=1.0)
+    path = tmp_path / "order.bag"
+    with bags.BagWriter(path) as w:  # the second message (stamped 5.x s) goes back to 1 s
+        w.events("/dvs/events", Events.concat([late, early]), H, W, max_events=250)
+    with pytest.raises(DataError, match=r"order.bag: timestamps decrease at event 300 "
+                                        r"\(1\.\d+ s after 6\.\d+ s\)"):
+        read_events(path)
+    got = read_events(path, sort=True)
+    np.testing.assert_allclose(got.t, np.sort(np.r_[late.t, early.t]), atol=1e-6)
+    outside = Events([3, W + 5, 4], [1, 2, 3], [1.0, 1.1, 1.2], [1, -1, 1], H, W)
+    path = tmp_path / "outside.bag"
+    with bags.BagWriter(path) as w:
+        w.events("/dvs/events", outside, H, W)
+    with pytest.raises(DataError, match=rf"outside.bag: event 1 at \(x={W + 5}, y=2\) lies outside "
+                                        rf"the {W}x{H}"):
+        read_events(path)
+    assert len(read_events(path, clip=True)) == 2
 
 
 def test_reader_refuses_a_different_event_definition(tmp_path):

@@ -84,11 +84,3 @@ def iter_aedat4_events(path: str | Path, chunk: int = 1 << 20) -> Iterator[Event
 def _events(parts: list[np.ndarray], h: int, w: int) -> Events:
     a = np.concatenate(parts)
     return Events(a["x"], a["y"], a["t"].astype(np.float64) * 1e-6, np.where(a["on"], 1, -1), h, w)
-
-
-def read_aedat4_events(path: str | Path) -> Events:
-    """All events of the first events stream (unvalidated)."""
-    parts = list(iter_aedat4_events(path))
-    if not parts:
-        raise DataError(f"{path}: no events in the AEDAT4 events stream")
-    return Events.concat(parts)

@@ -179,6 +179,23 @@ def parse_event_array_cdr(raw: bytes | memoryview) -> EventArrayMsg:
                          out["y"].astype(np.uint16), t, out["p"].astype(np.uint8))
 
 
+def head_event_array(raw: bytes | memoryview, ros: int, k: int) -> bytes:
+    """The same EventArray message cut to its first ``k`` events (count patched), for checking a
+    message against rosbags' deserialiser without one Python object per event of it all."""
+    buf = bytes(raw)
+    if ros == 1:
+        (slen,) = struct.unpack_from("<I", buf, 12)
+        at, e = 16 + slen + 8, "<"
+    else:
+        e = "<" if buf[1] == 1 else ">"
+        (slen,) = struct.unpack_from(e + "I", buf, 12)
+        at = 4 + _align(12 + slen, 4) + 8
+    (n,) = struct.unpack_from(e + "I", buf, at)
+    k = min(k, n)
+    size = 13 * k if ros == 1 else _cdr_events_size(k)
+    return buf[:at] + struct.pack(e + "I", k) + buf[at + 4: at + 4 + size]
+
+
 def _split_ns(t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     ns = np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
     return ns // 1_000_000_000, ns % 1_000_000_000
@@ -374,11 +391,15 @@ class BagReader:
             yield m
 
     def _cross_check(self, raw: bytes, m: EventArrayMsg, topic: str) -> None:
-        """The fast parser against rosbags' deserialiser on one message."""
-        msg = self._deserialize(raw, EVENT_ARRAY, topic)
+        """The fast parser against rosbags' deserialiser on the first 64 events of a message."""
+        try:
+            head = head_event_array(raw, self.ros, 64)
+        except (struct.error, IndexError) as e:
+            raise DataError(f"{self.path}: topic {topic}: bad EventArray message ({e})") from None
+        msg = self._deserialize(head, EVENT_ARRAY, topic)
         evs = msg.events
-        k = min(len(evs), 64)
-        ok = (len(evs) == len(m.t) and int(msg.height) == m.height and int(msg.width) == m.width
+        k = len(evs)
+        ok = (k == min(64, len(m.t)) and int(msg.height) == m.height and int(msg.width) == m.width
               and all(int(evs[i].x) == int(m.x[i]) and int(evs[i].y) == int(m.y[i])
                       and bool(evs[i].polarity) == bool(m.p[i])
                       and abs(int(evs[i].ts.sec) + int(evs[i].ts.nanosec) * 1e-9 - m.t[i]) < 1e-6
@@ -505,13 +526,10 @@ def _rows(data: np.ndarray, h: int, row_bytes: int, step: int, where: str) -> np
     return np.lib.stride_tricks.as_strided(data, (h, row_bytes), (step, 1)).copy()
 
 
-def read_bag_events(path: str | Path, topic: str | None = None) -> Events:
-    """All events of a bag's EventArray topic, gathered chunk by chunk (unvalidated)."""
+def iter_bag_events(path: str | Path, topic: str | None = None, chunk: int = 1 << 20) -> Iterator[Events]:
+    """:meth:`BagReader.iter_events` of the bag at ``path`` (opened and closed here; unvalidated)."""
     with BagReader(path) as bag:
-        parts = list(bag.iter_events(topic))
-    if not parts:
-        raise DataError(f"{path}: no events in the EventArray topic")
-    return Events.concat(parts)
+        yield from bag.iter_events(topic, chunk)
 
 
 # ------------------------------------------------------------------------------------------

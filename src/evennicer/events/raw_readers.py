@@ -46,15 +46,7 @@ def read_events(path: str | Path, *, height: int | None = None, width: int | Non
     topic (default: its only one)."""
     p = Path(path)
     if is_recording(p):
-        from .aedat4 import is_aedat4, read_aedat4_events
-        from .bags import read_bag_events
-
-        if topic is not None and is_aedat4(p):
-            raise DataError(f"{p}: an AEDAT4 file has no topics (data.events_topic is for ROS bags)")
-        ev = read_aedat4_events(p) if is_aedat4(p) else read_bag_events(p, topic)
-        height = height if height is not None else ev.height
-        width = width if width is not None else ev.width
-        return _validated(p, ev.x, ev.y, ev.t, ev.p, height, width, sort, clip)
+        return _read_recording(p, height, width, sort, clip, topic)
     if topic is not None:
         raise DataError(f"{p}: data.events_topic is for ROS bags, this is not one (.bag, .mcap, "
                         ".db3 or a folder with metadata.yaml)")
@@ -77,6 +69,60 @@ def read_events(path: str | Path, *, height: int | None = None, width: int | Non
     height = height if height is not None else h
     width = width if width is not None else w
     return _validated(p, x, y, t, pol, height, width, sort, clip)
+
+
+def _read_recording(p: Path, height: int | None, width: int | None, sort: bool, clip: bool,
+                    topic: str | None) -> Events:
+    """A bag's or AEDAT4 file's events, checked chunk by chunk as they arrive (already typed:
+    uint16 coordinates, +-1 polarities), so the whole recording is held once, plus one chunk."""
+    from .aedat4 import is_aedat4, iter_aedat4_events
+    from .bags import iter_bag_events
+
+    if topic is not None and is_aedat4(p):
+        raise DataError(f"{p}: an AEDAT4 file has no topics (data.events_topic is for ROS bags)")
+    chunks = iter_aedat4_events(p) if is_aedat4(p) else iter_bag_events(p, topic)
+    parts: list[Events] = []
+    n = 0
+    last: float | None = None
+    unsorted = False
+    h, w = height, width
+    for ev in chunks:
+        h = h if h is not None else ev.height
+        w = w if w is not None else ev.width
+        if h is not None and w is not None:
+            out = (ev.x >= w) | (ev.y >= h)
+            if out.any():
+                k = int(np.argmax(out))
+                if not clip:
+                    raise DataError(f"{p}: event {n + k} at (x={int(ev.x[k])}, y={int(ev.y[k])}) lies "
+                                    f"outside the {w}x{h} sensor (is camera.width/height the event "
+                                    "sensor's size?)")
+                ev = ev.take(~out)
+        t = ev.t
+        if not len(t):
+            continue
+        if not np.isfinite(t).all():
+            raise DataError(f"{p}: event {n + int(np.argmin(np.isfinite(t)))} has a non-finite timestamp")
+        if t.min() < 0:
+            raise DataError(f"{p}: event {n + int(np.argmax(t < 0))} has a negative timestamp {t.min():g} s")
+        inside = t[1:] >= t[:-1]
+        if (last is not None and t[0] < last) or not inside.all():
+            if not sort:
+                k = 0 if last is not None and t[0] < last else int(np.argmin(inside)) + 1
+                before = last if k == 0 else t[k - 1]
+                raise DataError(f"{p}: timestamps decrease at event {n + k} ({t[k]:.9g} s after "
+                                f"{before:.9g} s); expected events sorted by time")
+            unsorted = True
+        last = max(float(t.max()), last) if last is not None else float(t.max())
+        parts.append(ev)
+        n += len(ev)
+    if n == 0:
+        raise DataError(f"{p}: no events" + (f" inside the {w}x{h} sensor" if clip else ""))
+    ev = Events.concat(parts, h, w)
+    del parts
+    if unsorted:
+        ev = ev.take(np.argsort(ev.t, kind="stable"))
+    return ev
 
 
 def _read_text(p: Path):
