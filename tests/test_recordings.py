@@ -39,13 +39,14 @@ def _header(store, ros: int, t: float, frame_id: str = "cam", seq: int = 0):
     return store.types["std_msgs/msg/Header"](stamp=_time(store, t), frame_id=frame_id)
 
 
-def rosbags_event_array(store, ros: int, ev: Events, stamp: float, frame_id: str = "cam", seq: int = 0):
+def rosbags_event_array(store, ros: int, ev: Events, stamp: float, frame_id: str = "cam", seq: int = 0,
+                        hw: tuple[int, int] = (H, W)):
     """A dvs_msgs/EventArray built from rosbags' own message classes."""
     E = store.types[bags.EVENT]
     events = [E(x=int(ev.x[i]), y=int(ev.y[i]), ts=_time(store, float(ev.t[i])), polarity=bool(ev.p[i] > 0))
               for i in range(len(ev))]
-    return store.types[bags.EVENT_ARRAY](header=_header(store, ros, stamp, frame_id, seq), height=H,
-                                         width=W, events=events)
+    return store.types[bags.EVENT_ARRAY](header=_header(store, ros, stamp, frame_id, seq), height=hw[0],
+                                         width=hw[1], events=events)
 
 
 def rosbags_serialize(store, ros: int, msg, typ: str, little: bool = True) -> bytes:
@@ -123,7 +124,8 @@ K = np.array([[30.0, 0, 15.5], [0, 31.0, 11.5], [0, 0, 1]])
 
 
 def write_rosbags_bag(path: Path, ros: int, ev_chunks: list[Events], n_frames: int, storage: str = "sqlite3",
-                      image_topic: str = "/cam/image_raw", depth_topic: str = "/cam/depth/image_raw") -> None:
+                      image_topic: str = "/cam/image_raw", depth_topic: str = "/cam/depth/image_raw",
+                      hw: tuple[int, int] = (H, W)) -> None:
     """A bag written by rosbags' own writer and serialisers (no code of ours)."""
     store = bags.typestore(ros)
     T = store.types
@@ -148,7 +150,7 @@ def write_rosbags_bag(path: Path, ros: int, ev_chunks: list[Events], n_frames: i
         cp = w.add_connection("/cam/pose", bags.POSE, typestore=store)
         for k, ev in enumerate(ev_chunks):
             stamp = float(ev.t[0])
-            w.write(ce, int(round(stamp * 1e9)), ser(rosbags_event_array(store, ros, ev, stamp, seq=k),
+            w.write(ce, int(round(stamp * 1e9)), ser(rosbags_event_array(store, ros, ev, stamp, seq=k, hw=hw),
                                                      bags.EVENT_ARRAY))
         arrays = {"d": np.array([0.1, -0.01, 0.0, 0.0, 0.0]), "k": K.ravel(), "r": np.eye(3).ravel(),
                   "p": np.c_[K, np.zeros(3)].ravel()}
@@ -522,3 +524,30 @@ def test_aedat4_written_by_dv_processing(tmp_path, capsys):
     assert len(read_events(tmp_path / "d" / "events" / "events.h5")) == 5000
     _one_line_error(capsys, main(["events", str(path), "--events-topic", "/x", "--out", str(tmp_path / "e")]),
                     "AEDAT4 file has no topics")
+
+
+# ------------------------------------------------------------------ real sensor output
+
+
+def test_ecd_sample_through_a_rosbags_bag_and_an_aedat4_file(ecd_events, tmp_path):
+    """The DAVIS240C sample (bursts, repeated timestamps) written by rosbags into ROS 1 and ROS 2
+    bags in messages of ~30 ms, and by dv-processing into AEDAT4, reads back event for event."""
+    ecd = read_events(ecd_events, height=180, width=240)
+    cuts = np.searchsorted(ecd.t, np.arange(ecd.t[0], ecd.t[-1], 0.03)[1:])
+    chunks = [ecd.take(slice(a, b)) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(ecd)]) if b > a]
+    for ros, name in ((1, "ecd.bag"), (2, "ecd_ros2")):
+        path = tmp_path / name
+        write_rosbags_bag(path, ros, chunks, n_frames=0, hw=(180, 240))
+        got = read_events(path)
+        assert (got.height, got.width, len(got)) == (180, 240, len(ecd))
+        np.testing.assert_array_equal(got.x, ecd.x)
+        np.testing.assert_array_equal(got.y, ecd.y)
+        np.testing.assert_array_equal(got.p, ecd.p)
+        np.testing.assert_allclose(got.t, ecd.t, rtol=0, atol=1e-7)
+    ev = Events(ecd.x, ecd.y, np.round(ecd.t, 6), ecd.p, 180, 240)  # AEDAT4 holds microseconds
+    write_aedat4_with_dv(tmp_path / "ecd.aedat4", ev)
+    got = read_events(tmp_path / "ecd.aedat4")
+    assert (got.height, got.width, len(got)) == (180, 240, len(ecd))
+    np.testing.assert_array_equal(got.x, ev.x)
+    np.testing.assert_array_equal(got.p, ev.p)
+    np.testing.assert_allclose(got.t, ev.t, rtol=0, atol=1e-9)
