@@ -551,3 +551,53 @@ def test_ecd_sample_through_a_rosbags_bag_and_an_aedat4_file(ecd_events, tmp_pat
     np.testing.assert_array_equal(got.x, ev.x)
     np.testing.assert_array_equal(got.p, ev.p)
     np.testing.assert_allclose(got.t, ev.t, rtol=0, atol=1e-9)
+
+
+def test_synthetic_scene_to_a_bag_and_back_into_a_tum_dataset(tmp_path, capsys):
+    """`events SCENE --bag`: events, frames, camera and poses of a synthetic scene; the bag as
+    data.events_path gives the stored event images; the bag converted back is a TUM dataset with
+    the scene's frames, poses and camera."""
+    import json
+
+    from evennicer.config import CameraConfig, DataConfig, load_config
+    from evennicer.data import SyntheticDataset, open_dataset
+    from evennicer.data.io import read_rgb
+    from evennicer.events.attach import attach_events
+    from evennicer.events.event_images_h5 import EventImages
+
+    synth = pytest.importorskip("evennicer.data.synth")
+    root = synth.generate(synth.BARE, tmp_path / "scene", frames=6, width=64, height=48, progress=False,
+                          supersample=1)
+    bag = tmp_path / "scene.bag"
+    assert main(["events", str(root), "--json", "--upsample", "2", "--bag", str(bag)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    imgs = EventImages(root / "events" / "event_images.h5")
+    ds = SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(root)))
+    with bags.BagReader(bag) as b:
+        assert b.topics()["/dvs/events"][0] == bags.EVENT_ARRAY
+        cam = b.camera_info("/camera/camera_info")
+        assert (cam.width, cam.height) == (64, 48)
+        np.testing.assert_allclose(cam.K, ds.camera.K)
+        ts, T = b.poses("/camera/pose")
+        np.testing.assert_allclose(ts, ds.timestamps, atol=1e-9)
+        np.testing.assert_allclose(T, ds.poses, atol=1e-7)
+        frames = list(b.images("/camera/image_raw"))
+        assert len(frames) == 6
+        np.testing.assert_array_equal(frames[2][1], read_rgb(root / "results" / "frame000002.jpg"))
+    assert len(read_events(bag)) == res["events"] > 0
+    via_bag = attach_events(SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(root))),
+                            bag)
+    for i in range(1, 6):
+        np.testing.assert_array_equal(via_bag.event_source(i), imgs[i])
+    # the bag back into a dataset folder: no depth topic in a scene's bag, so no config.yaml
+    assert main(["events", str(bag), "--out", str(tmp_path / "tum"), "--quiet"]) == 0
+    out = tmp_path / "tum"
+    assert (out / "rgb.txt").is_file() and (out / "groundtruth.txt").is_file()
+    assert not (out / "config.yaml").exists()
+    (out / "depth.txt").write_text((out / "rgb.txt").read_text())  # stand-in depth list for the reader
+    cfg = load_config("tum/tum.yaml", [f"data.path={out}", "camera.crop_edge=0", "camera.height=48",
+                                       "camera.width=64", f"camera.fx={cam.fx}", f"camera.fy={cam.fy}",
+                                       f"camera.cx={cam.cx}", f"camera.cy={cam.cy}"])
+    tum = open_dataset(cfg.camera, cfg.data)
+    assert len(tum) == 6
+    np.testing.assert_allclose(tum.poses, ds.poses, atol=1e-6)
