@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import DataError, RunError
 from .aedat4 import is_aedat4, iter_aedat4_events
-from .bags import CAMERA_INFO, IMAGE, POSE, BagReader, is_bag
+from .bags import CAMERA_INFO, EVENT_ARRAY, IMAGE, POSE, BagReader, is_bag
 from .eventset import Events
 
 TUM_DEPTH_SCALE = 5000.0
@@ -188,7 +188,7 @@ def import_recording(path: str | Path, out: str | Path | None = None, *, events_
 
 def _topics(bag: BagReader, events: str | None, rgb: str | None, depth: str | None,
             info: str | None, pose: str | None, events_only: bool) -> dict[str, str | None]:
-    ev = bag.find_topic("dvs_msgs/msg/EventArray", events, "events", "--events-topic")
+    ev = bag.find_topic(EVENT_ARRAY, events, "events", "--events-topic")
     if ev is None:
         raise DataError(f"{bag.path}: no dvs_msgs/EventArray topic (expected events; the bag has: "
                         f"{bag.topic_list()})")
