@@ -344,6 +344,21 @@ def corrupt_files(tmp_path: Path) -> dict[str, Path]:
     junk.write_bytes(b"not a bag at all\n" * 40)
     junk2 = tmp_path / "junk.mcap"
     junk2.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 100)
+    from rosbags.rosbag1 import Writer
+
+    lz4 = tmp_path / "lz4.bag"  # an LZ4-compressed bag with a damaged chunk: its index is intact
+    store = bags.typestore(1)
+    w = Writer(lz4)
+    w.set_compression(Writer.CompressionFormat.LZ4)
+    ev = random_events(200_000, seed=4)
+    with w:
+        c = w.add_connection("/dvs/events", bags.EVENT_ARRAY, typestore=store)
+        for a in range(0, len(ev), 20_000):
+            part = ev.take(slice(a, a + 20_000))
+            w.write(c, int(part.t[0] * 1e9), bags.serialize_event_array(part, H, W, float(part.t[0]), "c", 1))
+    b = bytearray(lz4.read_bytes())
+    b[len(b) // 2: len(b) // 2 + 2000] = bytes(2000)
+    lz4.write_bytes(bytes(b))
     junk3 = tmp_path / "junk.db3"
     junk3.write_bytes(b"SQLite format 3\x00" + b"\x07" * 200)
     folder = tmp_path / "junk_ros2"
@@ -351,7 +366,8 @@ def corrupt_files(tmp_path: Path) -> dict[str, Path]:
     (folder / "metadata.yaml").write_text("rosbag2_bagfile_information: [1, 2\n")
     aedat = tmp_path / "junk.aedat4"
     aedat.write_bytes(b"#!AER-DAT4.0\r\n" + b"\xff" * 64)
-    return {"trunc": trunc, "junk": junk, "mcap": junk2, "db3": junk3, "ros2": folder, "aedat4": aedat}
+    return {"trunc": trunc, "junk": junk, "lz4": lz4, "mcap": junk2, "db3": junk3, "ros2": folder,
+            "aedat4": aedat}
 
 
 def test_corrupt_recordings_are_one_line_errors(tmp_path):

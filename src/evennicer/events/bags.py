@@ -279,7 +279,8 @@ def _bag_errors() -> tuple[type[BaseException], ...]:
     from rosbags.typesys import TypesysError
 
     return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, struct.error,
-            ValueError, KeyError, IndexError, EOFError, AssertionError, UnicodeDecodeError)
+            ValueError, KeyError, IndexError, EOFError, AssertionError, UnicodeDecodeError,
+            RuntimeError, OSError)  # RuntimeError: lz4 on a damaged chunk; OSError: bz2, truncated reads
 
 
 class BagReader:
@@ -424,13 +425,6 @@ class BagReader:
                 parts, count = [], 0
         if parts:
             yield _events_of(parts, hw)
-
-    def sensor_size(self, topic: str | None = None) -> tuple[int, int] | None:
-        """(height, width) of the first EventArray message with a size."""
-        for m in self.event_messages(topic):
-            if m.height and m.width:
-                return m.height, m.width
-        return None
 
     def images(self, topic: str, depth: bool = False) -> Iterator[tuple[float, np.ndarray]]:
         """(header stamp s, image) of every sensor_msgs/Image of ``topic``: colour as (H, W, 3)

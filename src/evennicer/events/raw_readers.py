@@ -74,7 +74,8 @@ def read_events(path: str | Path, *, height: int | None = None, width: int | Non
 def _read_recording(p: Path, height: int | None, width: int | None, sort: bool, clip: bool,
                     topic: str | None) -> Events:
     """A bag's or AEDAT4 file's events, checked chunk by chunk as they arrive (already typed:
-    uint16 coordinates, +-1 polarities), so the whole recording is held once, plus one chunk."""
+    uint16 coordinates, +-1 polarities); at the peak the chunks and their concatenation are held
+    (2 x 13 bytes per event), never a decoded message object per event."""
     from .aedat4 import is_aedat4, iter_aedat4_events
     from .bags import iter_bag_events
 
