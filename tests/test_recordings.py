@@ -540,6 +540,17 @@ def test_aedat4_written_by_dv_processing(tmp_path, capsys):
     assert len(read_events(tmp_path / "d" / "events" / "events.h5")) == 5000
     _one_line_error(capsys, main(["events", str(path), "--events-topic", "/x", "--out", str(tmp_path / "e")]),
                     "AEDAT4 file has no topics")
+    cut = tmp_path / "cut.aedat4"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    _one_line_error(capsys, main(["events", str(cut), "--out", str(tmp_path / "c")]),
+                    "cut.aedat4: cannot read AEDAT4 packets (corrupt or truncated?")
+    dv = pytest.importorskip("dv_processing")
+    frames = tmp_path / "frames.aedat4"
+    w = dv.io.MonoCameraWriter(str(frames), dv.io.MonoCameraWriter.FrameOnlyConfig("DAVIS_x", (34, 26)))
+    w.writeFrame(dv.Frame(1000, np.zeros((26, 34), np.uint8)))
+    del w
+    with pytest.raises(DataError, match="frames.aedat4: no events stream .*its streams: frame"):
+        read_events(frames)
 
 
 # ------------------------------------------------------------------ real sensor output
