@@ -56,8 +56,11 @@ class DataConfig:
                            "DAVIS346 recording (rpg; rpg_event / rpg_event_dense: with its event PNGs)")
     path: str = opt("", doc="dataset folder; may be relative to the working directory")
     events_path: str | None = opt(None, doc="event_images.h5, a folder holding it or the authors' "
-                                  "PNGs, or a raw event file; null = <path>/events/event_images.h5 "
-                                  "(rpg_event*: <path>/../../RPG_event/<recording>[_density{d}])")
+                                  "PNGs, a raw event file, a ROS 1/2 bag or an AEDAT4 file; null = "
+                                  "<path>/events/event_images.h5 (rpg_event*: "
+                                  "<path>/../../RPG_event/<recording>[_density{d}])")
+    events_topic: str | None = opt(None, doc="ROS bag in events_path: its dvs_msgs/EventArray "
+                                             "topic; None = the bag's only one")
     start: int = opt(0, lo=0, doc="first frame index used")
     num_frames: int | None = opt(None, lo=1, doc="None = all frames")
     stride: int = opt(1, lo=1, doc="use every stride-th frame")

@@ -4,7 +4,9 @@ ECD text (``t x y p`` per line, t in seconds, p 0/1), DSEC-layout HDF5 (``events
 in microseconds relative to ``t_offset``, ``ms_to_idx``), NumPy ``.npz`` (arrays x, y, t, p) or
 ``.npy`` (a structured array with fields x, y, t, p, or an (N, 4) array with columns x, y, t, p).
 In ``.npy``/``.npz`` a float ``t`` is seconds and an integer ``t`` is microseconds. Polarities 0/1
-or -1/+1 become int8 -1/+1.
+or -1/+1 become int8 -1/+1. Recordings: ROS 1 ``.bag`` and ROS 2 bags (a folder with
+``metadata.yaml``, ``.mcap``, ``.db3``) with a ``dvs_msgs/EventArray`` topic (:mod:`.bags`), and
+AEDAT4 (``.aedat4``, :mod:`.aedat4`); both give their sensor size and are read chunk by chunk.
 
 Bad input raises a one-line :class:`DataError` naming the file: an empty file, negative or
 non-finite timestamps, timestamps that decrease (``sort=True`` sorts them, stably, for callers of
@@ -25,14 +27,29 @@ from .eventset import Events
 H5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 
 
-def read_events(path: str | Path, *, height: int | None = None, width: int | None = None,
-                sort: bool = False, clip: bool = False) -> Events:
-    """Read a raw event file (ECD text, DSEC HDF5, .npy, .npz) -> :class:`Events` (sorted by t).
+def is_recording(path: str | Path) -> bool:
+    """A ROS bag (ROS 1 file, ROS 2 folder or storage file) or an AEDAT4 file, by its name."""
+    from .aedat4 import is_aedat4
+    from .bags import is_bag
 
-    height/width: the sensor size, if known (an HDF5 written by us stores it). ``sort``: sort
-    unsorted timestamps instead of failing. ``clip``: drop events outside the sensor instead of
-    failing."""
+    return is_bag(path) or is_aedat4(path)
+
+
+def read_events(path: str | Path, *, height: int | None = None, width: int | None = None,
+                sort: bool = False, clip: bool = False, topic: str | None = None) -> Events:
+    """Read a raw event file (ECD text, DSEC HDF5, .npy, .npz, a ROS bag, AEDAT4) ->
+    :class:`Events` (sorted by t).
+
+    height/width: the sensor size, if known (an HDF5 written by us, a bag and an AEDAT4 file
+    store it; given values win). ``sort``: sort unsorted timestamps instead of failing. ``clip``:
+    drop events outside the sensor instead of failing. ``topic``: a bag's dvs_msgs/EventArray
+    topic (default: its only one)."""
     p = Path(path)
+    if is_recording(p):
+        return _read_recording(p, height, width, sort, clip, topic)
+    if topic is not None:
+        raise DataError(f"{p}: data.events_topic is for ROS bags, this is not one (.bag, .mcap, "
+                        ".db3 or a folder with metadata.yaml)")
     if not p.is_file():
         raise DataError(f"{p}: event file is missing")
     if p.stat().st_size == 0:
@@ -52,6 +69,61 @@ def read_events(path: str | Path, *, height: int | None = None, width: int | Non
     height = height if height is not None else h
     width = width if width is not None else w
     return _validated(p, x, y, t, pol, height, width, sort, clip)
+
+
+def _read_recording(p: Path, height: int | None, width: int | None, sort: bool, clip: bool,
+                    topic: str | None) -> Events:
+    """A bag's or AEDAT4 file's events, checked chunk by chunk as they arrive (already typed:
+    uint16 coordinates, +-1 polarities); at the peak the chunks and their concatenation are held
+    (2 x 13 bytes per event), never a decoded message object per event."""
+    from .aedat4 import is_aedat4, iter_aedat4_events
+    from .bags import iter_bag_events
+
+    if topic is not None and is_aedat4(p):
+        raise DataError(f"{p}: an AEDAT4 file has no topics (data.events_topic is for ROS bags)")
+    chunks = iter_aedat4_events(p) if is_aedat4(p) else iter_bag_events(p, topic)
+    parts: list[Events] = []
+    n = 0
+    last: float | None = None
+    unsorted = False
+    h, w = height, width
+    for ev in chunks:
+        h = h if h is not None else ev.height
+        w = w if w is not None else ev.width
+        if h is not None and w is not None:
+            out = (ev.x >= w) | (ev.y >= h)
+            if out.any():
+                k = int(np.argmax(out))
+                if not clip:
+                    raise DataError(f"{p}: event {n + k} at (x={int(ev.x[k])}, y={int(ev.y[k])}) lies "
+                                    f"outside the {w}x{h} sensor (is camera.width/height the event "
+                                    "sensor's size?)")
+                ev = ev.take(~out)
+        t = ev.t
+        if not len(t):
+            continue
+        if not np.isfinite(t).all():
+            raise DataError(f"{p}: event {n + int(np.argmin(np.isfinite(t)))} has a non-finite timestamp")
+        if t.min() < 0:
+            raise DataError(f"{p}: event {n + int(np.argmax(t < 0))} has a negative timestamp {t.min():g} s")
+        inside = t[1:] >= t[:-1]
+        if (last is not None and t[0] < last) or not inside.all():
+            if not sort:
+                k = 0 if last is not None and t[0] < last else int(np.argmin(inside)) + 1
+                before = last if k == 0 else t[k - 1]
+                raise DataError(f"{p}: timestamps decrease at event {n + k} ({t[k]:.9g} s after "
+                                f"{before:.9g} s); expected events sorted by time")
+            unsorted = True
+        last = max(float(t.max()), last) if last is not None else float(t.max())
+        parts.append(ev)
+        n += len(ev)
+    if n == 0:
+        raise DataError(f"{p}: no events" + (f" inside the {w}x{h} sensor" if clip else ""))
+    ev = Events.concat(parts, h, w)
+    del parts
+    if unsorted:
+        ev = ev.take(np.argsort(ev.t, kind="stable"))
+    return ev
 
 
 def _read_text(p: Path):
