@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import cv2
@@ -49,6 +50,37 @@ class Dataset:
     #: False where the depth files are on the undistorted grid already (RPG: rendered offline
     #: with the pinhole camera), so only colour and events are undistorted.
     undistort_depth = True
+    #: the dataset folder (readers of files set it; in-memory test readers may not)
+    root: Path | None = None
+    #: RGB-D exists on every ``rgbd_step``-th frame only (rpg_event_dense: ``data.density``)
+    rgbd_step = 1
+    #: where this layout keeps its events, for the error when they are missing (None: ours)
+    events_hint: str | None = None
+
+    @property
+    def default_events_path(self) -> Path | None:
+        """The events of this layout when ``data.events_path`` is null; None =
+        ``<root>/events/event_images.h5`` (what ``evennicer events`` writes)."""
+        return None
+
+    @property
+    def bound(self) -> list[list[float]] | None:
+        """The scene's bound [[x0, x1], [y0, y1], [z0, z1]] (m) where the layout stores one (our
+        synthetic scenes); None = estimated by the SLAM."""
+        return None
+
+    def frame_files(self, i: int) -> tuple[Path, Path] | None:
+        """(colour, depth) files of frame ``i``, checked before a run; None = not file-backed."""
+        return None
+
+    def list_event_files(self, folder: Path) -> list[Path] | None:
+        """A reader with its own event PNG layout lists the PNGs of ``folder`` in time order
+        (and reads one with :meth:`read_event_file`); None = the authors' Replica PNGs."""
+        return None
+
+    def read_event_file(self, path: Path) -> np.ndarray:
+        """(2, H, W) int32 [neg, pos] counts of one PNG listed by :meth:`list_event_files`."""
+        raise NotImplementedError(f"{self.name} lists no event PNGs of its own")
 
     def __init__(self, raw_camera: PinholeCamera, crop_edge: int = 0, resize: list[int] | None = None,
                  depth_max: float | None = None):
@@ -74,6 +106,8 @@ class Dataset:
         self.frame_ids: np.ndarray | None = None  # (N,) positions in the raw frame list
         self.event_source: Callable[[int], np.ndarray | None] | None = None
         self.notes: list[str] = []  # what the reader changed or noticed (logged by a run)
+        #: what ``attach_events`` attached ({"path", "kind", ...}); None before
+        self.event_info: dict | None = None
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -179,10 +213,10 @@ class SparseRGBD:
     def __init__(self, dataset: Dataset, tau: int, strict: bool = False):
         self.dataset = dataset
         self.tau = int(tau)
-        step = int(getattr(dataset, "rgbd_step", 1))  # a reader with RGB-D on every step-th frame
+        step = int(dataset.rgbd_step)
         if self.tau % step:
             raise ConfigError(f"events.rgbd_every={self.tau} is not a multiple of data.density="
-                              f"{step}: {getattr(dataset, 'name', 'the dataset')} has RGB-D only on "
+                              f"{step}: {dataset.name} has RGB-D only on "
                               f"every {step}-th frame")
         self.strict = strict
         self.camera = dataset.camera

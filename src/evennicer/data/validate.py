@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from .frame import Dataset
 
 SAMPLE = 8
 DEPTH_RANGE = (0.05, 50.0)  # metres: a plausible median of the valid depths of a frame
@@ -78,22 +79,22 @@ def _decode_fully(path: Path, what: str) -> None:
         ImageFile.LOAD_TRUNCATED_IMAGES = old
 
 
-def validate_dataset(ds) -> list[str]:
-    """Check ``ds`` (a reader with ``frame_files(i)``) before a run. Raises DataError; returns
-    the lines worth logging (what was checked, what the reader changed)."""
+def validate_dataset(ds: Dataset) -> list[str]:
+    """Check ``ds`` (its ``frame_files``; none for an in-memory reader) before a run. Raises
+    DataError; returns the lines worth logging (what was checked, what the reader changed)."""
     from .io import read_depth_png
 
-    notes = list(getattr(ds, "notes", []))
+    notes = list(ds.notes)
     n = len(ds)
     if n == 0:
-        raise DataError(f"{getattr(ds, 'root', 'dataset')}: no frames to process (check data.start, "
+        raise DataError(f"{ds.root or ds.name}: no frames to process (check data.start, "
                         "data.num_frames)")
-    files = getattr(ds, "frame_files", None)
-    if files is None:
+    if ds.frame_files(0) is None:
         return notes
+    files = ds.frame_files
     cam = ds.raw_camera
     want = (int(cam.width), int(cam.height))
-    step = int(getattr(ds, "rgbd_step", 1))  # rpg_event_dense: RGB-D on every step-th frame
+    step = int(ds.rgbd_step)  # rpg_event_dense: RGB-D on every step-th frame
     rgbd = list(range(0, n, step))
     for i in rgbd:
         cpath, dpath = (Path(p) for p in files(i))

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from ..data.frame import Dataset
 from ..errors import DataError
 from .event_images_h5 import EventImages
 from .event_pngs import list_event_pngs, read_event_png
@@ -28,7 +28,7 @@ def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int,
     return out
 
 
-def attach_events(dataset: Any, path: str | Path | None = None, topic: str | None = None) -> Any:
+def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str | None = None) -> Dataset:
     """Give ``dataset`` an ``event_source(i) -> (2, h, w)`` for its frames and return it.
 
     ``path``: an ``event_images.h5``, a folder holding one (what ``evennicer events`` writes
@@ -52,17 +52,17 @@ def attach_events(dataset: Any, path: str | Path | None = None, topic: str | Non
     value stays a count per sensor pixel whatever ``camera.resize``); images that
     ``evennicer events`` simulated on the prepared frames (``frame_grid = "prepared"`` in the
     file) are used as they are."""
-    root = getattr(dataset, "root", None)
+    root = dataset.root
     default = path is None
     if path is None:
-        path = getattr(dataset, "default_events_path", None)  # a reader's own layout (RPG)
+        path = dataset.default_events_path  # a reader's own layout (RPG)
     if path is None:
         if root is None:
             raise DataError("attach_events: dataset has no root folder; pass the event path")
         path = Path(root) / "events" / EVENT_IMAGES
     path = Path(path)
     if not path.exists():
-        hint = getattr(dataset, "events_hint", None)
+        hint = dataset.events_hint
         if default and hint:
             raise DataError(f"{path}: no event images ({hint})")
         if default:
@@ -85,8 +85,9 @@ def attach_events(dataset: Any, path: str | Path | None = None, topic: str | Non
 
     if path.is_dir() and not is_recording(path):
         # a reader with its own PNG layout (RPG: *.png, RGB = [pos, neg, 0]) lists and reads them
-        files = getattr(dataset, "list_event_files", list_event_pngs)(path)
-        read_png = getattr(dataset, "read_event_file", read_event_png)
+        own = dataset.list_event_files(path)
+        files, read_png = ((own, dataset.read_event_file) if own is not None
+                           else (list_event_pngs(path), read_event_png))
         raw_ids = _frame_ids(dataset)
         need = int(raw_ids.max()) if n else 0
         if len(files) < need:
@@ -153,12 +154,12 @@ def _read_raw(path: Path, raw_hw: tuple[int, int], topic: str | None):
     return ev
 
 
-def check_event_source(dataset: Any, sample: int = 8) -> list[str]:
+def check_event_source(dataset: Dataset, sample: int = 8) -> list[str]:
     """Before a run: the events attached by :func:`attach_events` cover the frames' time span
     (raw recordings: at least 90 % of it) and are not far too few (on average at least
     max(1, 1e-4 x pixels) events per frame interval; stored images: over a sample of frames).
     Raises DataError naming the event file; returns lines worth logging."""
-    info = getattr(dataset, "event_info", None)
+    info = dataset.event_info
     n = len(dataset)
     if info is None or n < 2:
         return []

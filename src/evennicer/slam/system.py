@@ -108,7 +108,7 @@ def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> tuple[np.ndarray
 
     raw = cfg.grid.bound
     if raw is None:
-        raw = getattr(base_dataset, "bound", None)
+        raw = base_dataset.bound
     grows = raw is None
     if grows:
         f = ds.rgbd(0)
@@ -662,7 +662,7 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
         run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
                     f"{len(slam.schedule)} frames, device {device}, bound {format_bound(slam.bound)} "
                     f"({how})")
-    for note in getattr(dataset, "notes", []):
+    for note in dataset.notes:
         run_dir.log(note)
     try:
         summary = slam.run(progress=progress, stop_after=stop_after)
