@@ -67,7 +67,7 @@ def read_frames_csv(path: str | Path) -> dict[int, dict[str, float]] | None:
         reader = csv.DictReader(fh)
         missing = [c for c in ("frame", "loss") if c not in (reader.fieldnames or [])]
         if missing:
-            from ..slam.system import FRAME_COLUMNS
+            from ..slam.recorder import FRAME_COLUMNS
 
             raise DataError(f"{p}: no column {', '.join(missing)} (expected the header "
                             f"{','.join(FRAME_COLUMNS)})")

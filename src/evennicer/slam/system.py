@@ -35,6 +35,10 @@ and calls ``end_frame`` with the final pose; ``state_dict`` goes into checkpoint
 Lost tracking (no ground truth used): see :class:`evennicer.slam.tracker.LostDetector`. The run
 stops, ``summary.json`` gets ``status: lost`` and ``failed_at`` = n, the number of frames
 processed (F(n)), and every output is still written.
+
+What the run writes (config.yaml, log.txt, checkpoints, trajectories, frames.csv, mesh.ply,
+summary.json) goes through :class:`evennicer.slam.recorder.RunRecorder`; this module decides
+only what is done to which frame.
 """
 
 from __future__ import annotations
@@ -51,12 +55,12 @@ import torch
 from ..config import Config
 from ..config.loader import dump_yaml
 from ..data import SparseRGBD
-from ..errors import ConfigError, EvennicerError
+from ..errors import ConfigError, EvennicerError, RunError
 from ..geometry import const_speed_guess
-from ..runs import RunDir, atomic_path
-from .checkpoint import save_checkpoint
+from ..runs import RunDir
 from .keyframes import Keyframe, keyframe_due
 from .mapper import Mapper, init_online_geometry
+from .recorder import RunRecorder, format_bound, trajectory_arrays
 from .tracker import LostDetector, ReferenceFrame, Tracker, TrackerTerm
 
 
@@ -117,10 +121,6 @@ def resolve_bound(cfg: Config, base_dataset, ds: SparseRGBD) -> tuple[np.ndarray
     return scene_bound(cfg.grid, raw).double().numpy(), grows
 
 
-def format_bound(b: np.ndarray) -> str:
-    return "[" + ", ".join(f"[{lo:.2f}, {hi:.2f}]" for lo, hi in np.asarray(b).reshape(3, 2)) + "]"
-
-
 STUCK_MIN_FRAMES = 3
 MOVED_TOL = 1e-5  # a pose entry changed by more than this (float32 round trips: ~1e-7) moved
 CHECKPOINT_KEYS = ("config", "model", "run", "keyframes", "tracker", "mapper", "lost")
@@ -173,7 +173,6 @@ def resume_checkpoint(cfg: Config, dataset, run_dir: RunDir) -> tuple[dict, Path
     is skipped, with a line in log.txt). Refuses (RunError, one line) a file that is not a run
     checkpoint, one of another config (keys outside :data:`RESUME_MAY_CHANGE`, listed) or of
     another dataset. Checked before the SLAM is built, so a structural change is this error."""
-    from ..errors import RunError
     from .checkpoint import load_latest_valid
 
     ck, path, skipped = load_latest_valid(run_dir.path("ckpt"))
@@ -224,32 +223,11 @@ def loss_jump_warning(records: list[dict], loss: float, min_frames: int = 5) -> 
             "RGB-D frames (the tracking may be failing)")
 
 
-FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays",
-                 "track_s")
-
-
 def mean_track_seconds(records: list[dict], rgbd: bool) -> float | None:
     """Mean tracking seconds (initial guess + tracker) over the frames.csv ``records`` of RGB-D
     (``rgbd``) or event-only frames, frame 0 left out; None when there is none."""
     v = [r["track_s"] for r in records if r.get("track_s") is not None and bool(r["rgbd"]) == rgbd]
     return round(float(np.mean(v)), 4) if v else None
-
-
-def write_frames_csv(path: Path, records: list[dict]) -> None:
-    """``frames.csv``: one row per processed frame, columns :data:`FRAME_COLUMNS` (losses at the
-    chosen pose; empty where not computed, e.g. frame 0)."""
-    from ..runs import atomic_write_text
-
-    def cell(c: str, v) -> str:
-        if v is None or (isinstance(v, float) and not np.isfinite(v)):
-            return ""
-        if c == "timestamp":
-            return f"{v:.6f}"
-        return f"{v:.6g}" if isinstance(v, float) else str(v)
-
-    lines = [",".join(FRAME_COLUMNS)]
-    lines += [",".join(cell(c, r.get(c)) for c in FRAME_COLUMNS) for r in records]
-    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 @dataclass
@@ -277,7 +255,7 @@ class RunState:
 class SLAM:
     """A run of NICE-SLAM / EvenNICER-SLAM over ``dataset`` (any reader)."""
 
-    def __init__(self, cfg: Config, dataset, device: torch.device, run_dir: RunDir | None = None,
+    def __init__(self, cfg: Config, dataset, device: torch.device, recorder: RunRecorder | None = None,
                  strict_rgbd: bool = False, extra_terms_factory: Callable | None = None,
                  on_frame: Callable | None = None):
         from .model import SceneModel
@@ -286,7 +264,7 @@ class SLAM:
         self.base = dataset
         self.ds = SparseRGBD(dataset, cfg.events.rgbd_every, strict=strict_rgbd)
         self.device = device
-        self.run_dir = run_dir
+        self.recorder = recorder if recorder is not None else RunRecorder(None)
         self.camera = dataset.camera
         self.bound, self.grows = resolve_bound(cfg, dataset, self.ds)
         self.model = make_model(SceneModel, cfg, self.bound, device)
@@ -335,27 +313,17 @@ class SLAM:
                 t.load_state_dict(st)
 
     def checkpoint(self) -> None:
-        if self.run_dir is None:
-            return
-        save_checkpoint(self.run_dir.path("ckpt"), len(self.state.frame_ids), self.state_dict())
-        write_frames_csv(self.run_dir.path("frames.csv"), self.state.records)
-        self.run_dir.log(f"checkpoint after {len(self.state.frame_ids)} frames "
-                         f"(frame {self.state.frame_ids[-1] if self.state.frame_ids else -1})")
+        self.recorder.checkpoint(self.state_dict, self.state.frame_ids, self.state.records)
 
-    def resume(self, found: tuple | None = None) -> None:
-        """Continue from the newest readable checkpoint (``found``: :func:`resume_checkpoint`'s
-        answer, when already checked)."""
-        from ..errors import RunError
-
-        assert self.run_dir is not None
-        ck, path = found if found is not None else resume_checkpoint(self.cfg, self.base, self.run_dir)
+    def resume(self, ck: dict, path: Path) -> None:
+        """Continue from checkpoint ``ck`` read from ``path`` (:func:`resume_checkpoint`'s answer)."""
         try:
             self.load_state_dict(ck)
         except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, IndexError) as e:
             first = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
             raise RunError(f"{path}: checkpoint does not fit this run ({type(e).__name__}: {first})"
                            "; start afresh with --force") from None
-        self.run_dir.log(f"resume after {len(self.state.frame_ids)} frames from {path.name}")
+        self.recorder.log(f"resume after {len(self.state.frame_ids)} frames from {path.name}")
 
     # ------------------------------------------------------------------ one frame
     def _reference(self) -> ReferenceFrame:
@@ -425,21 +393,18 @@ class SLAM:
                     s.moved += 1
             record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
                           event_loss=res.extra_loss, n_rays=res.n_rays)
-            if self.run_dir is not None:
-                for note in res.notes:
-                    self.run_dir.log(f"frame {t}: {note}")
-                warning = loss_jump_warning(s.records, res.rgbd_loss) if rgbd else None
-                if warning:
-                    self.run_dir.log(f"warning: frame {t}: {warning}")
+            for note in res.notes:
+                self.recorder.log(f"frame {t}: {note}")
+            warning = loss_jump_warning(s.records, res.rgbd_loss) if rgbd else None
+            if warning:
+                self.recorder.log(f"warning: frame {t}: {warning}")
             reason = self.lost.check(res, s.est[-1], rgbd)
             if reason is not None:
                 s.status = "lost"
                 s.failed_at = len(s.frame_ids)
                 s.fail_reason = f"frame {t}: {reason}"
                 s.records.append(record)
-                if self.run_dir is not None:
-                    self.run_dir.log(f"lost tracking at frame {t} after {len(s.frame_ids)} frames: "
-                                     f"{reason}")
+                self.recorder.log(f"lost tracking at frame {t} after {len(s.frame_ids)} frames: {reason}")
                 return False
             c2w = res.c2w
         if is_mapping_frame(t, cfg, first):
@@ -472,8 +437,7 @@ class SLAM:
             return
         if self.model.grids.grow(want):
             self.bound = self.model.bound.detach().cpu().double().numpy()
-            if self.run_dir is not None:
-                self.run_dir.log(f"frame {t}: grid bound grown to {format_bound(self.bound)}")
+            self.recorder.log(f"frame {t}: grid bound grown to {format_bound(self.bound)}")
 
     def refine(self) -> None:
         s = self.state
@@ -525,8 +489,7 @@ class SLAM:
                 s.status = "failed"
                 s.failed_at = len(s.frame_ids)
                 s.fail_reason = reason
-                if self.run_dir is not None:
-                    self.run_dir.log(f"failed: {reason}")
+                self.recorder.log(f"failed: {reason}")
             else:
                 self.refine()
                 s.status = "completed"
@@ -579,44 +542,12 @@ class SLAM:
 
     def trajectory(self) -> dict[str, np.ndarray]:
         s = self.state
-        ids = np.asarray(s.frame_ids, dtype=np.int64)
-        out = {
-            "timestamps": np.asarray(self.ds.timestamps, dtype=np.float64)[ids] if len(ids)
-            else np.zeros(0),
-            "est": np.asarray(s.est, dtype=np.float64).reshape(-1, 4, 4),
-            "rgbd": np.asarray(s.rgbd, dtype=bool),
-            "frame_ids": ids,
-        }
-        if s.gt and all(g is not None for g in s.gt):
-            out["gt"] = np.asarray(s.gt, dtype=np.float64).reshape(-1, 4, 4)
-        return out
+        return trajectory_arrays(self.ds.timestamps, s.frame_ids, s.est, s.gt, s.rgbd)
 
     def write_outputs(self, mesh: bool = True) -> dict:
-        """traj_est.txt, traj_gt.txt, traj.npz, mesh.ply, summary.json (all atomic)."""
-        from ..data.io import write_tum_trajectory
-
-        rd = self.run_dir
-        assert rd is not None
-        tr = self.trajectory()
-        write_tum_trajectory(rd.path("traj_est.txt"), tr["timestamps"], tr["est"])
-        if "gt" in tr:
-            write_tum_trajectory(rd.path("traj_gt.txt"), tr["timestamps"], tr["gt"])
-        with atomic_path(rd.path("traj.npz")) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **tr)
-        summary = self.summary()
-        if mesh and self.cfg.output.mesh:
-            try:
-                self.write_mesh(rd.path("mesh.ply"))
-                summary["mesh"] = "mesh.ply"
-            except Exception as e:  # noqa: BLE001 - a failed mesh must not lose the trajectory
-                rd.log(f"mesh extraction failed: {type(e).__name__}: {e}")
-                summary["mesh"] = None
-        write_frames_csv(rd.path("frames.csv"), self.state.records)
-        rd.write_json("summary.json", summary)
-        rd.log(f"end: {summary['status']}, {summary['frames_processed']}/{summary['frames_total']} "
-               f"frames, {summary['seconds']:.1f} s")
-        return summary
+        """The run directory's end files (:meth:`RunRecorder.finish`); summary.json's content."""
+        return self.recorder.finish(self.trajectory(), self.summary(), self.state.records,
+                                    self.write_mesh if mesh and self.cfg.output.mesh else None)
 
     def write_mesh(self, path: Path) -> None:
         from .mesher import extract_mesh, write_ply
@@ -647,23 +578,18 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
     ``on_frame(slam, t)``: called after every processed frame (and the one tracking is lost at);
     ``sources``: the config files loaded (``config.inherit_chain``), noted in config.yaml."""
     found = resume_checkpoint(cfg, dataset, run_dir) if resume else None
-    slam = SLAM(cfg, dataset, device, run_dir, strict_rgbd=strict_rgbd,
+    recorder = RunRecorder(run_dir)
+    slam = SLAM(cfg, dataset, device, recorder, strict_rgbd=strict_rgbd,
                 extra_terms_factory=extra_terms_factory, on_frame=on_frame)
-    if resume:
-        slam.resume(found)
+    if found is not None:
+        slam.resume(*found)
         run_dir.started = True
     else:
         run_dir.started = True
-        how = ("estimated from frame 0's depth, grows with the map (log.txt, summary.json)"
-               if slam.grows else "given")
-        loaded = f"# loaded from: {' <- '.join(sources)}\n" if sources else ""
-        run_dir.write_text("config.yaml", dump_yaml(cfg) + loaded +
-                           f"# grid.bound in use at the start: {format_bound(slam.bound)} ({how})\n")
-        run_dir.log(f"start: {method_name(cfg)}, tau={cfg.events.rgbd_every}, "
-                    f"{len(slam.schedule)} frames, device {device}, bound {format_bound(slam.bound)} "
-                    f"({how})")
+        recorder.start(cfg, method_name(cfg), len(slam.schedule), str(device), slam.bound, slam.grows,
+                       sources)
     for note in getattr(dataset, "notes", []):
-        run_dir.log(note)
+        recorder.log(note)
     try:
         summary = slam.run(progress=progress, stop_after=stop_after)
     except Exception as e:
@@ -674,7 +600,7 @@ def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume
         s.fail_reason = (f"frame {t}: " if t is not None else "") + (
             str(e) if isinstance(e, EvennicerError) else f"{type(e).__name__}: {e}")
         try:
-            run_dir.log(f"failed after {s.failed_at} frames: {s.fail_reason}")
+            recorder.log(f"failed after {s.failed_at} frames: {s.fail_reason}")
             slam.write_outputs(mesh=False)
         except Exception:  # noqa: BLE001 - the original error is the one to report
             pass
