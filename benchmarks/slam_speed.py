@@ -139,14 +139,13 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
     from evennicer.config import load_config
     from evennicer.data import SparseRGBD, open_dataset
     from evennicer.slam.mapper import Mapper
-    from evennicer.slam.model import SceneModel
     from evennicer.slam.system import make_model, resolve_bound
 
     torch.set_num_threads(max(threads))
     cfg = load_config("synthetic/nice", [f"data.path={scene}", f"mapping.iters_first={map_iters}"])
     ds = open_dataset(cfg.camera, cfg.data)
     dev = DEV
-    model = make_model(SceneModel, cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1))[0], dev)
+    model = make_model(cfg, resolve_bound(cfg, ds, SparseRGBD(ds, 1))[0], dev)
     f0, f1 = ds[0], ds[1]
     t0 = time.perf_counter()
     Mapper(cfg.mapping, cfg.decoders, cfg.rendering, ds.camera, dev).map_frame(

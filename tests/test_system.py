@@ -7,8 +7,11 @@ import torch
 import slam_toy
 from evennicer.cli.main import main as cli_main
 from evennicer.config import load_config
+from evennicer.errors import RunError
 from evennicer.geometry import const_speed_guess
 from evennicer.runs import RunDir
+from evennicer.slam.checkpoint import load_scene_model
+from evennicer.slam.recorder import RunRecorder
 from evennicer.slam.system import SLAM, frame_schedule, is_mapping_frame, run_slam
 
 CPU = torch.device("cpu")
@@ -103,6 +106,28 @@ def test_resume_gives_the_same_trajectory(tmp_path):
     assert a["frame_ids"].tolist() == b["frame_ids"].tolist()
     np.testing.assert_allclose(b["est"], a["est"], atol=1e-5, rtol=0)
     assert not np.allclose(a["est"][1:], a["gt"][1:], atol=1e-7)  # it really tracked
+
+
+def test_load_scene_model_is_the_model_the_run_ended_with(tmp_path):
+    cfg = tiny("output.mesh=false")
+    rd = RunDir.create(tmp_path / "run")
+    slam = SLAM(cfg, slam_toy.ToyDataset(3), CPU, RunRecorder(rd))
+    slam.recorder.start(cfg, "nice", len(slam.schedule), "cpu", slam.bound, slam.grows, None)
+    slam.run()
+    model = load_scene_model(rd.root)
+    want = slam.model.state_dict()
+    got = model.state_dict()
+    assert set(got) == set(want) and all(torch.equal(got[k], want[k]) for k in want)
+    pts = torch.rand(100, 3, generator=torch.Generator().manual_seed(0)) * (slam.model.bound[:, 1]
+                                                                            - slam.model.bound[:, 0])
+    pts = pts + slam.model.bound[:, 0]
+    with torch.no_grad():
+        for a, b in zip(model.query(pts, "color"), slam.model.query(pts, "color")):
+            assert torch.equal(a, b)
+    with pytest.raises(RunError, match="does not match the config"):
+        load_scene_model(rd.root, cfg=tiny("grid.c_dim=8"))
+    with pytest.raises(RunError, match="no config.yaml"):
+        load_scene_model(tmp_path)
 
 
 def test_cli_run_on_the_tum_slice(tum_slice, tmp_path):

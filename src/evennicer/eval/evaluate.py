@@ -139,7 +139,7 @@ def _gt_mesh_path(ds, gt_mesh: str | Path | None) -> Path | None:
     return None
 
 
-def slam_model(run: RunData, ds, ckpt: str | Path | None = None):
+def slam_model(run: RunData, ckpt: str | Path | None = None):
     """(the run's scene model loaded from checkpoint ``ckpt`` (default: the last one), "") or
     (None, why). Imports the SLAM layer only here (eval must not need it at import time)."""
     if run.config is None:
@@ -147,24 +147,18 @@ def slam_model(run: RunData, ds, ckpt: str | Path | None = None):
     if not (run.root / "ckpt").is_dir():
         return None, "no ckpt/ folder in the run directory"
     try:
-        from ..device import select_device
-        from ..slam.checkpoint import load_checkpoint, load_latest, load_scene_model
+        from ..slam.checkpoint import load_scene_model
     except ImportError as e:  # the SLAM layer is optional for eval
         return None, f"SLAM renderer unavailable ({e})"
-    cfg = run.config
     try:
-        ck = load_latest(run.root / "ckpt") if ckpt is None else load_checkpoint(ckpt)
-        model = load_scene_model(cfg, ck, select_device(cfg.device))
+        return load_scene_model(run.root, ckpt, run.config), ""
     except EvennicerError as e:
         return None, f"cannot load the checkpoint ({e})"
-    except (KeyError, RuntimeError) as e:
-        return None, f"checkpoint does not match the config ({type(e).__name__}: {str(e)[:200]})"
-    return model, ""
 
 
-def slam_renderer(run: RunData, ds) -> tuple[Renderer | None, str]:
+def slam_renderer(run: RunData) -> tuple[Renderer | None, str]:
     """The run's scene model from its last checkpoint + the SLAM renderer, or (None, why)."""
-    model, why = slam_model(run, ds)
+    model, why = slam_model(run)
     if model is None:
         return None, why
     import torch
@@ -259,7 +253,7 @@ def _render_section(run: RunData, ds, ecfg: EvalConfig, renderer: Renderer | Non
     if ds is None:
         return {"skipped": "no GT dataset for images"}, []
     if renderer is None:
-        renderer, why = slam_renderer(run, ds)
+        renderer, why = slam_renderer(run)
         if renderer is None:
             notes.append(f"PSNR/SSIM skipped: {why}")
             return {"skipped": why}, []

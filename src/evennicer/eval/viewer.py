@@ -468,7 +468,7 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         logged += 1
         step = i + 1
         if step in ckpts:
-            model, why = slam_model(run, ds, ckpts[step])
+            model, why = slam_model(run, ckpts[step])
             if model is None:
                 notes.append(f"checkpoint {ckpts[step].name}: {why}")
             else:

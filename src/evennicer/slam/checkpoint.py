@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from ..config import Config
 from ..errors import RunError
 from ..runs import atomic_path
 
@@ -76,14 +77,29 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise RunError(f"{path}: cannot read checkpoint ({type(e).__name__}: {e})") from None
 
 
-def load_scene_model(cfg, ck: dict[str, Any], device: torch.device | str = "cpu"):
-    """The scene model saved in checkpoint ``ck`` (from :func:`load_latest`), built for ``cfg``
-    (the run's config): its bound and grid shapes come from the checkpoint, so a run whose
-    grids grew loads as it ended. Raises KeyError / RuntimeError when ``ck`` does not match."""
+def load_scene_model(run_dir: str | Path, ckpt: str | Path | None = None, cfg: Config | None = None):
+    """The scene model (grids and decoders) of run directory ``run_dir`` as checkpoint ``ckpt``
+    saved it (default: the newest readable one in ``RUN/ckpt``), for ``cfg`` (default: the run's
+    ``config.yaml``; eval passes it with its ``--set`` values), on ``cfg.device``. The bound and
+    grid shapes come from the checkpoint, so a run whose grids grew loads as it ended. Raises
+    RunError (one line) when there is no config or checkpoint, or they do not match."""
+    from ..config import load_config
+    from ..device import select_device
     from .model import SceneModel
-    from .system import make_model
 
-    state = ck["model"]
-    model = make_model(SceneModel, cfg, state["grids.bound"].double().numpy(), device)
-    model.load_state_dict(state)
-    return model
+    root = Path(run_dir)
+    if cfg is None:
+        if not (root / "config.yaml").is_file():
+            raise RunError(f"{root}: no config.yaml in the run directory")
+        cfg = load_config(root / "config.yaml", None)
+    if ckpt is None:
+        ck, path, _ = load_latest_valid(root / "ckpt")
+    else:
+        ck, path = load_checkpoint(ckpt), Path(ckpt)
+    if not isinstance(ck, dict) or "model" not in ck:
+        raise RunError(f"{path}: not a run checkpoint (missing model)")
+    try:
+        return SceneModel.from_state_dict(ck["model"], cfg.grid, cfg.decoders, select_device(cfg.device))
+    except (KeyError, RuntimeError) as e:
+        raise RunError(f"{path}: checkpoint does not match the config "
+                       f"({type(e).__name__}: {str(e)[:200]})") from None

@@ -258,8 +258,6 @@ class SLAM:
     def __init__(self, cfg: Config, dataset, device: torch.device, recorder: RunRecorder | None = None,
                  strict_rgbd: bool = False, extra_terms_factory: Callable | None = None,
                  on_frame: Callable | None = None):
-        from .model import SceneModel
-
         self.cfg = cfg
         self.base = dataset
         self.ds = SparseRGBD(dataset, cfg.events.rgbd_every, strict=strict_rgbd)
@@ -267,7 +265,7 @@ class SLAM:
         self.recorder = recorder if recorder is not None else RunRecorder(None)
         self.camera = dataset.camera
         self.bound, self.grows = resolve_bound(cfg, dataset, self.ds)
-        self.model = make_model(SceneModel, cfg, self.bound, device)
+        self.model = make_model(cfg, self.bound, device)
         if cfg.decoders.geometry == "online":
             init_online_geometry(self.model)
         self.tracker = Tracker(cfg.tracking, cfg.rendering, self.camera, device, cfg.seed)
@@ -564,10 +562,12 @@ def _short(v: float) -> str:
     return f"{v:.3g}" if np.isfinite(v) else "-"
 
 
-def make_model(cls, cfg: Config, bound: np.ndarray, device: torch.device):
-    """Build the scene model (the constructor of ``slam.model.SceneModel``)."""
-    b = torch.as_tensor(bound, dtype=torch.float32)
-    return cls(cfg.grid, cfg.decoders, b, device, seed=int(cfg.seed))
+def make_model(cfg: Config, bound: np.ndarray, device: torch.device):
+    """A fresh scene model (``slam.model.SceneModel``) of ``cfg`` in ``bound`` (3, 2)."""
+    from .model import SceneModel
+
+    return SceneModel(cfg.grid, cfg.decoders, torch.as_tensor(bound, dtype=torch.float32), device,
+                      seed=int(cfg.seed))
 
 
 def run_slam(cfg: Config, dataset, device: torch.device, run_dir: RunDir, resume: bool = False,

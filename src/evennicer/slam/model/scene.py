@@ -183,14 +183,15 @@ class SceneModel(nn.Module):
     @classmethod
     def from_state_dict(cls, state: dict[str, torch.Tensor], grid_cfg: GridConfig,
                         dec_cfg: DecodersConfig, device: torch.device | str = "cpu") -> SceneModel:
-        """Rebuild a model saved with ``state_dict()`` (the bound is read from the state)."""
+        """Rebuild a model saved with ``state_dict()`` (the bound is read from the state), built
+        on ``device`` so that its lookup backend is the one of that device."""
         import dataclasses
 
         online = dataclasses.replace(dec_cfg, geometry="online")  # weights come from the state
-        model = cls(grid_cfg, online, state["grids.bound"].cpu(), device="cpu")
+        model = cls(grid_cfg, online, state["grids.bound"].cpu(), device=device)
         model.load_state_dict(state)
         model.dec_cfg = dec_cfg
-        return model.to(device)
+        return model
 
 
 def _embed_all(mlps: list, points: torch.Tensor) -> list[torch.Tensor]:
