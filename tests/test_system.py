@@ -108,6 +108,19 @@ def test_resume_gives_the_same_trajectory(tmp_path):
     assert not np.allclose(a["est"][1:], a["gt"][1:], atol=1e-7)  # it really tracked
 
 
+def test_resume_refuses_a_checkpoint_of_another_version(tmp_path):
+    cfg = tiny("output.ckpt_every=2", "output.mesh=false")
+    out = tmp_path / "run"
+    run_slam(cfg, slam_toy.ToyDataset(4), CPU, RunDir.create(out), stop_after=3)
+    (path,) = sorted((out / "ckpt").glob("ckpt_*.pt"))
+    ck = torch.load(path, weights_only=False)
+    ck["run"]["extra_field"] = 1        # a field this version's RunState does not have
+    del ck["keyframes"][0]["index"]     # a field its Keyframe needs
+    torch.save(ck, path)
+    with pytest.raises(RunError, match=r"another version \(run: unknown extra_field, keyframe: no index\)"):
+        run_slam(cfg, slam_toy.ToyDataset(4), CPU, RunDir.create(out, resume=True), resume=True)
+
+
 def test_load_scene_model_is_the_model_the_run_ended_with(tmp_path):
     cfg = tiny("output.mesh=false")
     rd = RunDir.create(tmp_path / "run")

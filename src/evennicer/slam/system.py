@@ -168,11 +168,25 @@ def dataset_fingerprint(ds) -> dict:
     return fp
 
 
+def field_mismatch(cls, d) -> list[str]:
+    """What keeps dataclass ``cls(**d)`` from being built: the keys of ``d`` that are no field of
+    ``cls`` and the required fields that ``d`` lacks (a checkpoint of another version)."""
+    if not isinstance(d, dict):
+        return [f"a {type(d).__name__}, not a mapping"]
+    fields = dataclasses.fields(cls)
+    required = {f.name for f in fields
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    return ([f"unknown {k}" for k in sorted(set(d) - {f.name for f in fields})]
+            + [f"no {k}" for k in sorted(required - set(d))])
+
+
 def resume_checkpoint(cfg: Config, dataset, run_dir: RunDir) -> tuple[dict, Path]:
     """(state, path) of the newest readable checkpoint in ``run_dir`` (an unreadable newer one
     is skipped, with a line in log.txt). Refuses (RunError, one line) a file that is not a run
-    checkpoint, one of another config (keys outside :data:`RESUME_MAY_CHANGE`, listed) or of
-    another dataset. Checked before the SLAM is built, so a structural change is this error."""
+    checkpoint, one whose run state or keyframes have other fields than :class:`RunState` and
+    :class:`Keyframe` (another version), one of another config (keys outside
+    :data:`RESUME_MAY_CHANGE`, listed) or of another dataset. Checked before the SLAM is built,
+    so a structural change is this error."""
     from .checkpoint import load_latest_valid
 
     ck, path, skipped = load_latest_valid(run_dir.path("ckpt"))
@@ -181,6 +195,11 @@ def resume_checkpoint(cfg: Config, dataset, run_dir: RunDir) -> tuple[dict, Path
     if not isinstance(ck, dict) or not all(k in ck for k in CHECKPOINT_KEYS):
         missing = [k for k in CHECKPOINT_KEYS if not isinstance(ck, dict) or k not in ck]
         raise RunError(f"{path}: not a run checkpoint (missing {', '.join(missing)})")
+    bad = [f"run: {m}" for m in field_mismatch(RunState, ck["run"])]
+    bad += sorted({f"keyframe: {m}" for kf in ck["keyframes"] for m in field_mismatch(Keyframe, kf)})
+    if bad:
+        raise RunError(f"{path}: a checkpoint of another version ({', '.join(bad[:8])}"
+                       f"{', ...' if len(bad) > 8 else ''}); start afresh with --force")
     changed = config_changes(ck.get("config"), dump_yaml(cfg))
     if changed:
         raise RunError(f"{path}: --resume with a changed config ({', '.join(changed[:8])}"
@@ -314,10 +333,11 @@ class SLAM:
         self.recorder.checkpoint(self.state_dict, self.state.frame_ids, self.state.records)
 
     def resume(self, ck: dict, path: Path) -> None:
-        """Continue from checkpoint ``ck`` read from ``path`` (:func:`resume_checkpoint`'s answer)."""
+        """Continue from checkpoint ``ck`` read from ``path`` (:func:`resume_checkpoint`'s answer:
+        its structure is checked there)."""
         try:
             self.load_state_dict(ck)
-        except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, IndexError) as e:
+        except (KeyError, RuntimeError, ValueError, AttributeError, IndexError) as e:
             first = str(e).strip().splitlines()[0][:200] if str(e).strip() else ""
             raise RunError(f"{path}: checkpoint does not fit this run ({type(e).__name__}: {first})"
                            "; start afresh with --force") from None
