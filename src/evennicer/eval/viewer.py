@@ -577,10 +577,9 @@ class LiveViewer:
             r.log_lost(t, ts, s.failed_at, s.fail_reason)
             return
         frame = slam.ds[t]
-        records = getattr(s, "records", None)  # the frames.csv rows, when the SLAM keeps them
         stats = None
-        if records and records[-1].get("frame") == t:
-            stats = {k: math.nan if v is None else float(v) for k, v in records[-1].items()}
+        if s.records and s.records[-1].get("frame") == t:  # the frames.csv row of this frame
+            stats = {k: math.nan if v is None else float(v) for k, v in s.records[-1].items()}
         r.log_frame(t, ts, s.est[-1], s.gt[-1], s.rgbd[-1], rgb=frame.rgb, depth=frame.depth,
                     events=frame.events, stats=stats, loss=float(slam.last_loss))
         n = len(s.frame_ids)
