@@ -67,7 +67,7 @@ def read_frames_csv(path: str | Path) -> dict[int, dict[str, float]] | None:
         reader = csv.DictReader(fh)
         missing = [c for c in ("frame", "loss") if c not in (reader.fieldnames or [])]
         if missing:
-            from ..slam.system import FRAME_COLUMNS
+            from ..slam.recorder import FRAME_COLUMNS
 
             raise DataError(f"{p}: no column {', '.join(missing)} (expected the header "
                             f"{','.join(FRAME_COLUMNS)})")
@@ -468,7 +468,7 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         logged += 1
         step = i + 1
         if step in ckpts:
-            model, why = slam_model(run, ds, ckpts[step])
+            model, why = slam_model(run, ckpts[step])
             if model is None:
                 notes.append(f"checkpoint {ckpts[step].name}: {why}")
             else:
@@ -577,10 +577,9 @@ class LiveViewer:
             r.log_lost(t, ts, s.failed_at, s.fail_reason)
             return
         frame = slam.ds[t]
-        records = getattr(s, "records", None)  # the frames.csv rows, when the SLAM keeps them
         stats = None
-        if records and records[-1].get("frame") == t:
-            stats = {k: math.nan if v is None else float(v) for k, v in records[-1].items()}
+        if s.records and s.records[-1].get("frame") == t:  # the frames.csv row of this frame
+            stats = {k: math.nan if v is None else float(v) for k, v in s.records[-1].items()}
         r.log_frame(t, ts, s.est[-1], s.gt[-1], s.rgbd[-1], rgb=frame.rgb, depth=frame.depth,
                     events=frame.events, stats=stats, loss=float(slam.last_loss))
         n = len(s.frame_ids)
