@@ -161,6 +161,9 @@ def test_authors_state_dict_alternative_names_and_prefix(tmp_path):
     torch.save(alt, p)
     m = load_unet(p)
     assert (m.base, m.heads, m.out_scale) == (16, 2, 1.0)
+    # in the tracker the target's down-sampling decides the gain, the authors' weights included
+    g = build_generator(EventsConfig(generator="unet", weights=str(p), scale=0.5), "cpu")
+    assert math.isclose(g.out_scale, 4.0, rel_tol=1e-6)
 
 
 def test_wrong_architecture_is_a_one_line_error(tmp_path):
@@ -197,6 +200,9 @@ def test_save_and_load_roundtrip_keeps_out_scale(tmp_path):
     assert m2.out_scale == 1.0 and torch.allclose(m2(*x) * 44.4, net(*x), rtol=1e-5, atol=1e-5)
     g = build_generator(EventsConfig(generator="unet", weights=str(p), unet_base=8, scale=0.3), "cpu")
     assert math.isclose(g.out_scale, 1 / 0.09, rel_tol=1e-6)  # a quarter of the area at 2x scale
+    g = build_generator(EventsConfig(generator="unet", weights=str(p), unet_base=8, scale=0.3,
+                                     downsample="nearest"), "cpu")
+    assert g.out_scale == 1.0  # the file's 44.4 does not decide what the target holds
     with pytest.raises(DataError, match="expected base 16"):
         load_unet(p, base=16)
 
@@ -258,9 +264,11 @@ def test_build_generator_analytic_and_errors(tmp_path):
     gen = build_generator(EventsConfig(generator="analytic", contrast=0.2), "cpu")
     assert isinstance(gen, AnalyticEventGenerator) and gen.contrast == 0.2
     assert math.isclose(gen.gain, 1 / 0.15 ** 2, rel_tol=1e-6)  # area-summed GT at scale 0.15
-    g1 = build_generator(EventsConfig(generator="analytic"), "cpu", area_factor=1.0)
+    g1 = build_generator(EventsConfig(generator="analytic", downsample="nearest"), "cpu")
+    assert g1.gain == 1.0  # point-sampled GT: one full-resolution pixel per count
     x = torch.rand(1, 3, 8, 8), torch.rand(1, 3, 8, 8)
     assert torch.allclose(gen(*x) * 0.2, g1(*x) * 0.1 * gen.gain, rtol=1e-5)
+    assert build_generator(EventsConfig(generator="analytic", scale=1.0), "cpu").gain == 1.0
     with pytest.raises(ConfigError, match="no bundled Event-Net"):
         build_generator(EventsConfig(generator="unet", unet_base=7), "cpu")
     with pytest.raises(DataError, match="missing"):

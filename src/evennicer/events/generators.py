@@ -57,10 +57,10 @@ class AnalyticEventGenerator(nn.Module):
     ``dL = ln(gray(cur) + eps) - ln(gray(ref) + eps)``; ``[neg, pos] = [relu(-dL), relu(dL)] / C``.
 
     For one frame pair this is the per-pair ESIM count before flooring. ``gain`` multiplies the
-    counts: 1 for per-pixel counts (GT point-sampled with NEAREST, or full resolution); the area
-    factor ``(H W) / (h w)`` (about 1/s^2) when the GT is area-summed to the low resolution, since
-    each low-resolution pixel then holds the events of that many full-resolution pixels (see
-    :func:`build_generator`). Inputs are clamped to
+    counts: 1 for per-pixel counts (GT point-sampled with NEAREST, or full resolution); about
+    1/s^2 when the GT is area-summed to the low resolution, since each low-resolution pixel then
+    holds the events of that many full-resolution pixels (the tracker's is
+    :func:`prediction_gain`). Inputs are clamped to
     [0, 1] straight-through (:func:`clamp_unit_st`): renders can leave [0, 1], the forward value
     matches what a camera would record, and the gradient still flows. ``relu`` has zero gradient
     where the change has the other sign; the other channel carries it, so ``cur`` always gets a
@@ -123,6 +123,7 @@ def load_unet(path: str | Path, base: int | None = None, heads: int | None = Non
     file's meta value (our files: the area factor of the training scale; a bare state dict: 1).
     Our networks regress counts per full-resolution pixel, so the same weights serve area-summed
     GT at any scale (``area_factor`` = (H W)/(h w)) and per-pixel GT (``area_factor`` = 1).
+    The tracker's generator always passes :func:`prediction_gain` (:func:`build_generator`).
     """
     sd, meta = read_weights(path)
     fb, fh = infer_architecture(sd, str(path))
@@ -147,48 +148,42 @@ def save_weights(path: str | Path, model: EventUNet, meta: dict | None = None) -
         torch.save(obj, tmp)
 
 
-def default_area_factor(scale: float) -> float:
-    """Full-resolution pixels per event-scale pixel, ``1 / s^2`` (1 at full resolution)."""
-    return 1.0 if scale >= 1.0 or scale <= 0 else 1.0 / (scale * scale)
+def prediction_gain(cfg: EventsConfig) -> float:
+    """The gain of the tracker's generator, decided here only, from how the target is
+    down-sampled (``events.downsample``). Generators predict counts per full-resolution pixel
+    (our U-Nets regress that density, the authors' was trained at full resolution, the analytic
+    model is per pixel); an area-summed target (``area``) holds the events of about ``1 / s^2``
+    full-resolution pixels per event-render pixel (44.4 at s = 0.15), a point-sampled one
+    (``nearest``, the original's) of one. 1 at full resolution."""
+    if cfg.downsample == "nearest" or cfg.scale >= 1.0 or cfg.scale <= 0:
+        return 1.0
+    return 1.0 / (cfg.scale * cfg.scale)
 
 
-def build_generator(cfg: EventsConfig, device: torch.device | str = "cpu", *,
-                    area_factor: float | None = None) -> nn.Module:
+def build_generator(cfg: EventsConfig, device: torch.device | str = "cpu") -> nn.Module:
     """The tracker's event generator: ``cfg.generator`` = ``analytic`` or ``unet``.
 
-    For ``unet``, ``cfg.weights`` (a path) or, when None, the bundled file for
-    ``(cfg.unet_base, cfg.unet_heads)``. Parameters are frozen (``requires_grad_(False)``) and
-    the module is in eval mode; gradients still flow to the input ``cur``.
-
-    ``area_factor``: what one predicted count stands for. None = the GT events are area-summed
-    to ``cfg.scale`` (our default and paper modes), so predictions are multiplied by
-    ``1 / scale^2``; pass 1.0 when the GT is point-sampled (NEAREST, the original's faithful
-    mode). A bare (authors') U-Net state dict always gets 1.0 unless given.
+    For ``unet``, ``cfg.weights`` (a path, ours or the authors') or, when None, the bundled file
+    for ``(cfg.unet_base, cfg.unet_heads)``. Parameters are frozen (``requires_grad_(False)``)
+    and the module is in eval mode; gradients still flow to the input ``cur``. The predictions
+    are multiplied by :func:`prediction_gain` (the analytic model's ``gain``, the U-Net's
+    ``out_scale``), whatever a weights file says.
     """
-    af = default_area_factor(cfg.scale) if area_factor is None else float(area_factor)
+    gain = prediction_gain(cfg)
     if cfg.generator == "analytic":
-        gen: nn.Module = AnalyticEventGenerator(contrast=cfg.contrast, gain=af)
+        gen: nn.Module = AnalyticEventGenerator(contrast=cfg.contrast, gain=gain)
     elif cfg.generator == "unet":
         if cfg.weights:
-            gen = load_unet(cfg.weights, base=cfg.unet_base, heads=cfg.unet_heads,
-                            area_factor=_unet_factor(cfg.weights, area_factor, af))
+            path = Path(cfg.weights)
         else:
             path = bundled_weights(cfg.unet_base, cfg.unet_heads)
             if not path.is_file():
                 have = ", ".join(p.name for p in available_bundled()) or "none"
                 raise ConfigError(f"events.weights: no bundled Event-Net for unet_base={cfg.unet_base}, "
                                   f"unet_heads={cfg.unet_heads} (bundled: {have}); give a weights file")
-            gen = load_unet(path, base=cfg.unet_base, heads=cfg.unet_heads, area_factor=af)
+        gen = load_unet(path, base=cfg.unet_base, heads=cfg.unet_heads, area_factor=gain)
     else:  # the config loader already checks choices
         raise ConfigError(f"events.generator: expected analytic or unet, got {cfg.generator!r}")
     gen = gen.to(device).eval()
     gen.requires_grad_(False)
     return gen
-
-
-def _unet_factor(path: str, given: float | None, default: float) -> float | None:
-    """Our files get the area factor; a bare (authors') state dict keeps 1 unless one is given."""
-    if given is not None:
-        return given
-    _, meta = read_weights(path)
-    return default if "out_scale" in meta else None
