@@ -104,13 +104,21 @@ def test_area_mean_of_constant_is_constant():
 
 
 @pytest.mark.parametrize("sizes", [(680, 102), (1200, 180), (48, 7), (10, 10)])
-def test_nearest_matches_torch_interpolate_nearest(sizes):
+def test_nearest_samples_the_pixel_nearest_each_render_ray(sizes):
+    """NEAREST point sampling picks, per low-resolution pixel, the full-resolution pixel nearest
+    to its centre on ``PinholeCamera.pixel_grid`` (where the low-resolution render's ray goes),
+    not torchvision's floor(i H / h), half a low-resolution pixel off."""
     n_in, n_out = sizes
     x = torch.arange(n_in, dtype=torch.float32).reshape(1, 1, n_in, 1).expand(1, 1, n_in, 3)
-    ref = F.interpolate(x, size=(n_out, 3), mode="nearest")
     got = nearest_downsample(x, n_out, 3)
-    assert torch.equal(got, ref)
-    np.testing.assert_array_equal(nearest_downsample(x.numpy(), n_out, 3), ref.numpy())
+    _, v = PinholeCamera(n_in, 3, 1.0, 1.0, 1.0, 1.0).pixel_grid(n_out, 3)
+    assert np.abs(got[0, 0, :, 0].numpy() - v[:, 0]).max() <= 0.5
+    np.testing.assert_array_equal(nearest_downsample(x.numpy(), n_out, 3), got.numpy())
+    if n_in != n_out:
+        floor = F.interpolate(x, size=(n_out, 3), mode="nearest")
+        assert not torch.equal(got, floor)
+    else:
+        assert torch.equal(got, x)
 
 
 def test_gaussian_kernel_is_torchvisions_formula():

@@ -128,18 +128,21 @@ def area_mean(img, h: int, w: int):
     return _resample(img, h, w, normalise=True)
 
 
-def nearest_indices(n_in: int, n_out: int) -> np.ndarray:
-    """Source indices of torch/torchvision NEAREST: floor(i * (n_in / n_out)) in float32, clipped."""
-    scale = np.float32(n_in) / np.float32(n_out)
-    i = np.arange(n_out, dtype=np.float32)
-    return np.minimum(np.floor(i * scale).astype(np.int64), n_in - 1)
+def centre_indices(n_in: int, n_out: int) -> np.ndarray:
+    """The input index nearest to each output pixel centre (i + 0.5) n_in / n_out - 0.5 (the
+    grid of ``PinholeCamera.pixel_grid``, where a low-resolution render casts its rays; ties
+    round half to even, as ``np.rint``), clipped."""
+    c = (np.arange(n_out, dtype=np.float64) + 0.5) * (n_in / n_out) - 0.5
+    return np.clip(np.rint(c).astype(np.int64), 0, n_in - 1)
 
 
 def nearest_downsample(x, h: int, w: int):
-    """(..., H, W) -> (..., h, w) point sampling at floor(i * H / h): torchvision
-    ``Resize((h, w), NEAREST)`` on a tensor (the faithful mode; discards most events)."""
+    """(..., H, W) -> (..., h, w) point sampling at the full-resolution pixel nearest to each
+    low-resolution pixel centre (:func:`centre_indices`): the original's NEAREST keeps one
+    pixel in (H W)/(h w) the same way (the faithful mode; discards most events), but on the
+    rays' grid, where torchvision's floor(i H / h) lies half a low-resolution pixel off."""
     H, W = int(x.shape[-2]), int(x.shape[-1])
-    iy, ix = nearest_indices(H, h), nearest_indices(W, w)
+    iy, ix = centre_indices(H, h), centre_indices(W, w)
     if isinstance(x, torch.Tensor):
         ty = torch.as_tensor(iy, device=x.device)
         tx = torch.as_tensor(ix, device=x.device)
