@@ -31,6 +31,10 @@ def _line(res: dict) -> str:
         parts.append(f"depth L1 {d['depth_l1_cm']:.2f} cm ({d['views']} views)")
     if "skipped" not in r:
         parts.append(f"PSNR {r['psnr']:.2f} dB, SSIM {r['ssim']:.3f}")
+    e = res.get("event_term", {})
+    if "skipped" not in e and e.get("event_mass_ratio_median") is not None:
+        parts.append(f"event term (medians): {100 * e['event_share_median']:.1f} % of the loss, "
+                     f"predicted / target event mass {e['event_mass_ratio_median']:.3g}")
     return "; ".join(parts) + f"\nwrote {res['run']}/metrics.json, report.md, plots/"
 
 

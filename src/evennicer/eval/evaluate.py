@@ -104,6 +104,44 @@ def load_run(run_dir: str | Path, overrides: list[str] | None = None) -> RunData
     return RunData(root, ts, est, gt, rgbd, fids, summary, cfg)
 
 
+#: frames.csv columns whose medians ``event_term_summary`` reports
+EVENT_COLUMNS = ("event_loss", "event_share", "event_mass_ratio")
+#: a median predicted / target event mass outside [1 / MASS_WARN, MASS_WARN] gets a note
+MASS_WARN = 2.0
+
+
+def event_term_summary(path: Path) -> dict:
+    """Medians of :data:`EVENT_COLUMNS` over the frames of ``frames.csv`` where the event term
+    measured a loss (event_loss > 0): ``{"frames": n, "event_loss_median": ..., ...}`` (None for
+    a column the file lacks), or ``{"skipped": why}``."""
+    from .viewer import read_frames_csv
+
+    rows = read_frames_csv(path)
+    if rows is None:
+        return {"skipped": "no frames.csv"}
+    use = [r for r in rows.values()
+           if np.isfinite(r.get("event_loss", np.nan)) and r["event_loss"] > 0]
+    if not use:
+        return {"skipped": "no frame with an event loss"}
+    out: dict = {"frames": len(use)}
+    for c in EVENT_COLUMNS:
+        v = [r[c] for r in use if np.isfinite(r.get(c, np.nan))]
+        out[f"{c}_median"] = float(np.median(v)) if v else None
+    return out
+
+
+def event_term_note(summary: dict) -> str | None:
+    """A note when :func:`event_term_summary`'s median mass ratio is off by more than
+    :data:`MASS_WARN` either way, else None."""
+    ratio = summary.get("event_mass_ratio_median")
+    if ratio is None or 1 / MASS_WARN <= ratio <= MASS_WARN:
+        return None
+    return (f"the event prediction's mass is {ratio:.3g} x the target's (median over "
+            f"{summary['frames']} frames): a generator gain that does not fit the target's "
+            "down-sampling, or renders that do not show what the events do (an unfitted or "
+            "blurred map)")
+
+
 def open_gt_dataset(run: RunData, gt_path: str | Path | None):
     """The dataset the run used (or the one at ``gt_path``, same reader), or None when unknown."""
     from ..data import open_dataset
@@ -325,6 +363,10 @@ def evaluate_run(run_dir: str | Path, ecfg: EvalConfig | None = None, *, gt: str
                       "n": rp["n"]}
     except DataError as e:  # fewer than 2 finite poses
         notes.append(f"RPE skipped: {e}")
+    res["event_term"] = event_term_summary(run.root / "frames.csv")
+    note = event_term_note(res["event_term"])
+    if note:
+        notes.append(note)
     extra: dict = {}
     if mesh:
         res["mesh"], res["depth_l1"] = _mesh_section(run, ds, ecfg, gt_mesh, notes, extra)
@@ -382,6 +424,15 @@ def report_markdown(res: dict) -> str:
         lines.append(f"Frame-to-frame relative pose error (RMSE, evo RPE): "
                      f"{_fmt(res['rpe']['trans_rmse_cm'])} cm, {_fmt(res['rpe']['rot_rmse_deg'])} deg.")
     lines.append("")
+    e = res.get("event_term")
+    if e and "skipped" not in e:
+        def med(k: str, f: float = 1.0) -> str:
+            return "-" if e.get(k) is None else f"{f * e[k]:.3g}"
+
+        lines += ["## Event term", "",
+                  f"Medians over {e['frames']} frames: event loss {med('event_loss_median')}, "
+                  f"{med('event_share_median', 100.0)} % of the tracking loss, predicted / target "
+                  f"event mass {med('event_mass_ratio_median')}.", ""]
     m, d = res.get("mesh", {}), res.get("depth_l1", {})
     lines += ["## Reconstruction", ""]
     if "skipped" in m:

@@ -43,8 +43,10 @@ section into one frozen :class:`EventSettings`.
 
 Deliberate differences from the original in every preset: int32 accumulation (no
 uint8 wrap), one low-resolution pixel grid (``PinholeCamera.pixel_grid``) for rendering and
-down-sampling, a depth of the low-res grid taken at the nearest full-res pixel (the original
-resizes it bilinearly), no dead mask cross-entropy, frozen networks.
+down-sampling (NEAREST too: the faithful preset point-samples events and reference image at the
+full-res pixel nearest each render ray, where torchvision's floor(i H / h) lies half a low-res
+pixel off the rays), a depth of the low-res grid taken at the nearest full-res pixel (the
+original resizes it bilinearly), no dead mask cross-entropy, frozen networks.
 
 Selection value versus gradient
 -------------------------------
@@ -61,6 +63,16 @@ A log-intensity consistency loss at ``sparse_pixels`` rays (a share
 rendered with ``render_rays`` at full resolution: the analytic event model inverted,
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
 L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
+
+Event mass
+----------
+:meth:`EventTerm.diagnostics` reports, for the last loss evaluated, the ratio of predicted to
+target event mass, from values the loss computes anyway: dense, Σ Ê / Σ E over the event render
+(both polarities); sparse, Σ |ln gray(Î_t) − ln gray(I_ref)| / C against Σ |pos − neg| over the
+frame's rays (the net events the render implies against those counted). About 1 when the
+prediction is in the target's units; the run's ``frames.csv`` and ``log.txt`` record it per
+frame (``slam.system``), ``evennicer eval`` its median. The generator's gain follows from
+``downsample`` alone (``events.generators.prediction_gain``).
 
 Plugging into the tracker: :class:`EventTerm` implements the tracker's ``TrackerTerm`` (the event
 window, the reference frame, the events read from the dataset's ``FrameSource`` interface, the
@@ -218,7 +230,8 @@ def low_res_size(camera: PinholeCamera, scale: float) -> tuple[int, int]:
 
 def downsample_events(events: torch.Tensor, h: int, w: int, method: str) -> torch.Tensor:
     """(2, H, W) counts -> (2, h, w) float32: ``area`` = area sum (totals kept), ``nearest`` =
-    torchvision NEAREST point sampling (the original; most events are dropped)."""
+    point sampling at the render rays' pixels (the original's NEAREST; most events are dropped;
+    ``events.images.nearest_downsample``)."""
     im = _images()
     if method == "area":
         out = im.area_sum(events.to(torch.float32), h, w)
@@ -230,7 +243,8 @@ def downsample_events(events: torch.Tensor, h: int, w: int, method: str) -> torc
 
 
 def downsample_image(rgb: torch.Tensor, h: int, w: int, method: str) -> torch.Tensor:
-    """(3, H, W) float image -> (3, h, w): area mean, or NEAREST (the original)."""
+    """(3, H, W) float image -> (3, h, w): area mean, or NEAREST point sampling (as
+    :func:`downsample_events`)."""
     im = _images()
     out = im.area_mean(rgb, h, w) if method == "area" else im.nearest_downsample(rgb, h, w)
     return torch.as_tensor(out).to(torch.float32)
@@ -335,6 +349,7 @@ class EventTerm(TrackerTerm):
         self.n_iters = 1
         self.last_event_loss = float("nan")
         self.init_t: torch.Tensor | None = None
+        self._diag: dict[str, float] = {}
 
     # -- the loss, per subclass ---------------------------------------------------
     @abstractmethod
@@ -421,11 +436,20 @@ class EventTerm(TrackerTerm):
                                  eo.ROBUST, rotation_only=self.s.odometry == "rotation")
 
     def loss(self, c2w: torch.Tensor, iteration: int) -> torch.Tensor:
+        self._diag = {}
         if not self.active:
             return c2w.new_zeros(()) + 0.0 * c2w.sum()
         opt, sel = self._losses(c2w, iteration)
         self.last_event_loss = float(sel.detach())
         return opt + (sel - opt).detach()
+
+    def diagnostics(self) -> dict[str, float]:
+        """``{"event_mass_ratio": predicted / target event mass}`` of the last :meth:`loss`
+        call (see the module docs, "Event mass"); {} when it had no events."""
+        return dict(self._diag)
+
+    def _note_mass(self, predicted: float, target: float) -> None:
+        self._diag = {"event_mass_ratio": predicted / target if target > 0 else float("nan")}
 
     def end_frame(self, frame, c2w_est: np.ndarray | None = None) -> None:
         t = int(frame.index)
@@ -509,6 +533,7 @@ class DenseEventTerm(EventTerm):
         s = self.s
         acc = torch.as_tensor(self.window.acc, device=self.device)
         self.target = downsample_events(acc, self.h, self.w, s.downsample)
+        self.target_mass = float(self.target.sum())
         self.blurred = {k: blurred_target(self.target, k, s.sigma, s.quantize_target)
                         for k in set(s.kernel_sizes)}
         ref_c2w, ref_depth = self._reference_render_inputs(ref)
@@ -550,6 +575,7 @@ class DenseEventTerm(EventTerm):
         out = self._render_low(c2w, self.depth_low, grad=True)
         cur = out.rgb.permute(2, 0, 1)[None]
         pred = self.generator(self.ref_low, cur)[0]
+        self._note_mass(float(pred.detach().sum()), self.target_mass)
         plan = kernel_plan(s, iteration, self.n_iters)
         sel_plan = selection_plan(s)
         opt = event_loss_value(pred, self.target, self.blurred, plan, s.weight,
@@ -602,7 +628,9 @@ class SparseEventTerm(EventTerm):
             ref = torch.as_tensor(np.asarray(self.window.ref_rgb, dtype=np.float32)[vi, ui],
                                   device=self.device)
         ev = torch.as_tensor(acc[:, vi, ui], device=self.device)
-        self.sparse_target = log_intensity_target(log_gray_rgb(ref), ev, s.contrast)
+        self.ref_log = log_gray_rgb(ref).detach()
+        self.sparse_target = log_intensity_target(self.ref_log, ev, s.contrast)
+        self.target_mass = float((ev[1].double() - ev[0].double()).abs().sum())
         self._pruned = None
         self.sparse_depth = self._ray_depth(depth_src, self._su, self._sv, self.init_t)
 
@@ -650,7 +678,10 @@ class SparseEventTerm(EventTerm):
         out = self._render(c2w, self._su, self._sv, self.sparse_depth, pruned=reuse)
         if reuse is None and all(p is not None for p in out.pruned):
             self._pruned = out.pruned
-        r = (log_gray_rgb(out.rgb) - self.sparse_target) / s.contrast
+        cur_log = log_gray_rgb(out.rgb)
+        self._note_mass(float((cur_log.detach() - self.ref_log).abs().sum()) / s.contrast,
+                        self.target_mass)
+        r = (cur_log - self.sparse_target) / s.contrast
         val = s.weight * (r * r).sum()
         return val, val
 

@@ -224,8 +224,26 @@ def loss_jump_warning(records: list[dict], loss: float, min_frames: int = 5) -> 
             "RGB-D frames (the tracking may be failing)")
 
 
-FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays",
-                 "track_s")
+FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss",
+                 "event_share", "event_mass_ratio", "n_rays", "track_s")
+
+
+def event_record(res) -> dict:
+    """The event columns of a frame's row from its ``TrackResult``: ``event_loss`` (the extra
+    terms at the chosen pose), ``event_share`` (event_loss / loss) and ``event_mass_ratio``
+    (predicted / target event mass there, ``EventTerm.diagnostics``); NaN where absent."""
+    ev, total = float(res.extra_loss), float(res.loss)
+    share = ev / total if np.isfinite(ev) and np.isfinite(total) and total > 0 else float("nan")
+    return {"event_loss": ev, "event_share": share,
+            "event_mass_ratio": float(res.diagnostics.get("event_mass_ratio", float("nan")))}
+
+
+def event_log_line(t: int, rec: dict) -> str | None:
+    """log.txt's line for frame t's event term, or None on a frame where it measured nothing."""
+    if not (np.isfinite(rec["event_loss"]) and rec["event_loss"] > 0):
+        return None
+    return (f"frame {t}: event loss {rec['event_loss']:.4g}, {100 * rec['event_share']:.1f} % of "
+            f"the tracking loss, predicted / target event mass {rec['event_mass_ratio']:.3g}")
 
 
 def mean_track_seconds(records: list[dict], rgbd: bool) -> float | None:
@@ -424,8 +442,11 @@ class SLAM:
                 if np.isfinite(res.c2w).all() and np.abs(np.asarray(res.c2w) - init).max() > MOVED_TOL:
                     s.moved += 1
             record.update(iters=res.iters, loss=res.loss, rgbd_loss=res.rgbd_loss,
-                          event_loss=res.extra_loss, n_rays=res.n_rays)
+                          n_rays=res.n_rays, **event_record(res))
             if self.run_dir is not None:
+                line = event_log_line(t, record) if self.terms else None
+                if line:
+                    self.run_dir.log(line)
                 for note in res.notes:
                     self.run_dir.log(f"frame {t}: {note}")
                 warning = loss_jump_warning(s.records, res.rgbd_loss) if rgbd else None

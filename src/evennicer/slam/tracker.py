@@ -76,6 +76,11 @@ class TrackerTerm(ABC):
         """After ``frame`` is tracked (and mapped), with its final pose (4, 4)."""
         return None
 
+    def diagnostics(self) -> dict[str, float]:
+        """Numbers about the last :meth:`loss` call that the run records per frame (the
+        tracker keeps those of the chosen pose in ``TrackResult.diagnostics``); {} by default."""
+        return {}
+
     def iterations(self, rgbd: bool, default_iters: int) -> int:
         return int(default_iters)
 
@@ -100,7 +105,8 @@ class TrackResult:
     (m, NaN on frames without RGB-D); n_rays: rays used; ok / reason: tracking failure flags
     (a non-finite pose); iters: iterations run; rgbd_loss / extra_loss: the RGB-D term and the
     sum of the extra terms at the best pose (NaN when absent); skipped: iterations whose loss
-    was not finite (their step was skipped; ``notes`` says which term)."""
+    was not finite (their step was skipped; ``notes`` says which term); diagnostics: the extra
+    terms' :meth:`TrackerTerm.diagnostics` at the best pose."""
 
     c2w: np.ndarray
     loss: float
@@ -113,6 +119,7 @@ class TrackResult:
     extra_loss: float = float("nan")
     skipped: int = 0
     notes: list[str] = field(default_factory=list)
+    diagnostics: dict[str, float] = field(default_factory=dict)
 
 
 class PoseParam:
@@ -333,6 +340,7 @@ class Tracker:
         term_sel = None
         for term in terms:
             t = term.loss(c2w, it)
+            ev.diag.update(term.diagnostics())
             ev.extra = t if ev.extra is None else ev.extra + t
             ev.total = t if ev.total is None else ev.total + t
             if term.select_by_term:
@@ -394,7 +402,8 @@ class Tracker:
             notes.append("no ray with valid depth inside the bound (initial guess kept)")
         b = best_ev or _Eval()
         res = TrackResult(T, b.value("total"), b.resid, b.n, True, "", n_iters,
-                          b.value("rgbd"), b.value("extra"), sum(skipped.values()), notes)
+                          b.value("rgbd"), b.value("extra"), sum(skipped.values()), notes,
+                          dict(b.diag))
         if not np.isfinite(T).all():
             res.ok, res.reason = False, "non-finite pose"
         return res
@@ -403,7 +412,7 @@ class Tracker:
 @dataclass
 class _Eval:
     """One loss evaluation: total, its RGB-D and extra parts (tensors or None), the selection
-    value, the median depth residual and the RGB-D rays used."""
+    value, the median depth residual, the RGB-D rays used and the terms' diagnostics."""
 
     total: torch.Tensor | None = None
     rgbd: torch.Tensor | None = None
@@ -411,6 +420,7 @@ class _Eval:
     sel: torch.Tensor | None = None
     resid: float = float("nan")
     n: int = 0
+    diag: dict = field(default_factory=dict)
 
     def non_finite(self) -> str:
         """Name of the first part that is not finite ('' when all are)."""
