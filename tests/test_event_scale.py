@@ -298,6 +298,9 @@ def test_unet_run_records_the_event_term_and_eval_reports_its_medians(standin_wo
     for c in ("event_loss", "event_share", "event_mass_ratio"):
         assert e[f"{c}_median"] == pytest.approx(float(np.median([r[c] for r in tracked])),
                                                  rel=1e-4)
+    assert e["event_share_rgbd_median"] == pytest.approx(
+        float(np.median([rows[t]["event_share"] for t in (TAU, 2 * TAU)])), rel=1e-4)
+    assert e["event_share_rgbd_median"] < 1.0  # the RGB-D loss takes part there
     assert "## Event term" in (rd.root / "report.md").read_text()
 
 
@@ -307,15 +310,15 @@ def test_eval_notes_a_mis_scaled_event_term(tmp_path):
 
     p = tmp_path / "frames.csv"
     assert event_term_summary(p) == {"skipped": "no frames.csv"}
-    rows = [dict(frame=0, loss=""), dict(frame=1, loss=2.0, event_loss=1.0, event_share=0.5,
-                                         event_mass_ratio=40.0),
-            dict(frame=2, loss=3.0, event_loss=3.0, event_share=1.0, event_mass_ratio=50.0),
+    rows = [dict(frame=0, loss=""), dict(frame=1, rgbd=1, loss=2.0, event_loss=1.0,
+                                         event_share=0.5, event_mass_ratio=40.0),
+            dict(frame=2, rgbd=0, loss=3.0, event_loss=3.0, event_share=1.0, event_mass_ratio=50.0),
             dict(frame=3, loss=1.0, event_loss=0.0, event_share=0.0, event_mass_ratio="")]
     p.write_text(",".join(FRAME_COLUMNS) + "\n" + "".join(
         ",".join(str(r.get(c, "")) for c in FRAME_COLUMNS) + "\n" for r in rows))
     e = event_term_summary(p)
     assert e == {"frames": 2, "event_loss_median": 2.0, "event_share_median": 0.75,
-                 "event_mass_ratio_median": 45.0}
+                 "event_mass_ratio_median": 45.0, "event_share_rgbd_median": 0.5}
     assert "45 x the target's (median over 2 frames)" in event_term_note(e)
     assert event_term_note(dict(e, event_mass_ratio_median=1.9)) is None
     assert event_term_note(dict(e, event_mass_ratio_median=0.4)) is not None

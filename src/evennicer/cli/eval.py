@@ -33,8 +33,10 @@ def _line(res: dict) -> str:
         parts.append(f"PSNR {r['psnr']:.2f} dB, SSIM {r['ssim']:.3f}")
     e = res.get("event_term", {})
     if "skipped" not in e and e.get("event_mass_ratio_median") is not None:
-        parts.append(f"event term (medians): {100 * e['event_share_median']:.1f} % of the loss, "
-                     f"predicted / target event mass {e['event_mass_ratio_median']:.3g}")
+        rgbd = e.get("event_share_rgbd_median")
+        on_rgbd = f" ({100 * rgbd:.1f} % on RGB-D frames)" if rgbd is not None else ""
+        parts.append(f"event term (medians): {100 * e['event_share_median']:.1f} % of the loss"
+                     f"{on_rgbd}, predicted / target event mass {e['event_mass_ratio_median']:.3g}")
     return "; ".join(parts) + f"\nwrote {res['run']}/metrics.json, report.md, plots/"
 
 

@@ -113,7 +113,8 @@ MASS_WARN = 2.0
 def event_term_summary(path: Path) -> dict:
     """Medians of :data:`EVENT_COLUMNS` over the frames of ``frames.csv`` where the event term
     measured a loss (event_loss > 0): ``{"frames": n, "event_loss_median": ..., ...}`` (None for
-    a column the file lacks), or ``{"skipped": why}``."""
+    a column the file lacks), plus ``event_share_rgbd_median`` over the RGB-D frames among them
+    (on event-only frames the share is 1), or ``{"skipped": why}``."""
     from .viewer import read_frames_csv
 
     rows = read_frames_csv(path)
@@ -127,6 +128,8 @@ def event_term_summary(path: Path) -> dict:
     for c in EVENT_COLUMNS:
         v = [r[c] for r in use if np.isfinite(r.get(c, np.nan))]
         out[f"{c}_median"] = float(np.median(v)) if v else None
+    v = [r["event_share"] for r in use if r.get("rgbd") == 1 and np.isfinite(r.get("event_share", np.nan))]
+    out["event_share_rgbd_median"] = float(np.median(v)) if v else None
     return out
 
 
@@ -431,8 +434,9 @@ def report_markdown(res: dict) -> str:
 
         lines += ["## Event term", "",
                   f"Medians over {e['frames']} frames: event loss {med('event_loss_median')}, "
-                  f"{med('event_share_median', 100.0)} % of the tracking loss, predicted / target "
-                  f"event mass {med('event_mass_ratio_median')}.", ""]
+                  f"{med('event_share_median', 100.0)} % of the tracking loss "
+                  f"({med('event_share_rgbd_median', 100.0)} % on RGB-D frames), predicted / "
+                  f"target event mass {med('event_mass_ratio_median')}.", ""]
     m, d = res.get("mesh", {}), res.get("depth_l1", {})
     lines += ["## Reconstruction", ""]
     if "skipped" in m:
