@@ -208,7 +208,8 @@ class EventsConfig:
     sigma: float | None = opt(None, lo=0.0, doc="null = torchvision's 0.3((k-1)/2-1)+0.8 (1.7 at k=9)")
     unblurred_weight: float = opt(0.0, lo=0.0, doc="weight of the unblurred L2 term")
     downsample: str = opt("area", choices=("area", "nearest"),
-                          doc="events area-sum / image area-mean, or the original's NEAREST")
+                          doc="events area-sum / image area-mean, or the original's NEAREST "
+                              "point sample; sets the generator's gain (1/s^2 or 1)")
     quantize_target: bool = opt(False, doc="round the blurred GT to uint8 (the original)")
     select_by: str = opt("total", choices=("event", "total"),
                          doc="best pose by the event loss (the original) or the total loss")
