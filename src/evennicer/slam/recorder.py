@@ -22,8 +22,8 @@ from ..config.loader import dump_yaml
 from ..runs import RunDir, atomic_path, atomic_write_text
 from .checkpoint import save_checkpoint
 
-FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss", "n_rays",
-                 "track_s")
+FRAME_COLUMNS = ("frame", "timestamp", "rgbd", "iters", "loss", "rgbd_loss", "event_loss",
+                 "event_share", "event_mass_ratio", "n_rays", "track_s")
 
 
 def format_bound(b: np.ndarray) -> str:
