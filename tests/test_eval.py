@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from evennicer.cli.main import main as cli_main
 from evennicer.config import EvalConfig
 from evennicer.data.io import write_depth_png, write_replica_traj
-from evennicer.eval import ate, evaluate_run, mesh_metrics, point_metrics
+from evennicer.eval import ate, ate_summary, evaluate_run, mesh_metrics, point_metrics
 from evennicer.geometry import PinholeCamera
 
 trimesh = pytest.importorskip("trimesh")
@@ -136,6 +136,26 @@ def test_ate_rigidly_moved_copy_is_zero_and_unaligned_is_not():
     est = T @ gt
     assert ate(est, gt)["rmse"] < 1e-9
     assert ate(est, gt, align=False)["rmse"] > 0.1
+
+
+def test_ate_collinear_trajectory_aligns_first_poses():
+    # camera centres on a line: Umeyama's rotation about it is undetermined (evo raises); the
+    # first poses are aligned instead, and a rigidly moved copy still gives zero error
+    n = 8
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, 0, 3] = np.linspace(0.0, 0.7, n)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [10, -20, 30], degrees=True).as_matrix()
+    T[:3, 3] = [0.5, -0.1, 0.2]
+    r = ate(T @ gt, gt)
+    assert r["alignment_method"] == "first_pose"
+    assert r["rmse"] < 1e-9
+    est = gt.copy()
+    est[3, 1, 3] += 0.02
+    r = ate(est, gt)
+    assert r["alignment_method"] == "first_pose" and abs(r["max"] - 0.02) < 1e-9
+    assert ate_summary(est, gt)["alignment_method"] == "first_pose"
+    assert ate(random_traj(n), random_traj(n, seed=1))["alignment_method"] == "umeyama"
 
 
 def test_ate_known_offset_unaligned():

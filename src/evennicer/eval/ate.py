@@ -39,9 +39,11 @@ def ate(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None, *
     is moved by the SE(3) Umeyama transform (no scale) that best fits its camera centres to the
     GT's. Returns ``rmse mean median std min max`` (m), ``errors`` (K,) per associated frame,
     ``timestamps`` (K,), ``aligned_positions`` (K, 3), ``gt_positions`` (K, 3), ``alignment``
-    (4, 4) applied to the estimate, and ``n`` (K).
+    (4, 4) applied to the estimate, ``alignment_method`` ("umeyama"; "first_pose" where the GT
+    camera centres are collinear, so Umeyama's rotation is undetermined; "none") and ``n`` (K).
     """
     from evo.core import metrics, sync
+    from evo.core.geometry import GeometryException
 
     est = np.asarray(est, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
@@ -61,16 +63,25 @@ def ate(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None = None, *
     traj_gt, traj_est = sync.associate_trajectories(traj_gt, traj_est, max_diff=max_diff)
     traj_est = copy.deepcopy(traj_est)
     T = np.eye(4)
+    method = "none"
     if align:
-        r, t, _ = traj_est.align(traj_gt, correct_scale=False)
-        T[:3, :3], T[:3, 3] = r, t
+        try:
+            r, t, _ = traj_est.align(traj_gt, correct_scale=False)
+            T[:3, :3], T[:3, 3] = r, t
+            method = "umeyama"
+        except GeometryException:
+            # collinear or coincident camera centres: the rotation about their line is not
+            # determined by them, so the first poses are aligned instead (evo's align_origin)
+            T = np.asarray(traj_est.align_origin(traj_gt), dtype=np.float64)
+            method = "first_pose"
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((traj_gt, traj_est))
     stats = ape.get_all_statistics()
     out = {k: float(stats[k]) for k in STAT_KEYS}
     out.update(errors=np.asarray(ape.error, dtype=np.float64), timestamps=np.asarray(traj_gt.timestamps),
                aligned_positions=np.asarray(traj_est.positions_xyz),
-               gt_positions=np.asarray(traj_gt.positions_xyz), alignment=T, n=int(len(ape.error)))
+               gt_positions=np.asarray(traj_gt.positions_xyz), alignment=T, n=int(len(ape.error)),
+               alignment_method=method)
     return out
 
 
@@ -85,6 +96,7 @@ def ate_summary(est: np.ndarray, gt: np.ndarray, timestamps: np.ndarray | None =
         curves[name] = r
     res["n"] = curves["aligned"]["n"]
     res["alignment"] = curves["aligned"]["alignment"].tolist()
+    res["alignment_method"] = curves["aligned"]["alignment_method"]
     res["errors_cm"] = (100.0 * curves["aligned"]["errors"]).tolist()
     res["errors_unaligned_cm"] = (100.0 * curves["unaligned"]["errors"]).tolist()
     res["timestamps"] = curves["aligned"]["timestamps"].tolist()
