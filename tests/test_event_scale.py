@@ -304,8 +304,8 @@ def test_unet_run_records_the_event_term_and_eval_reports_its_medians(standin_wo
     assert "## Event term" in (rd.root / "report.md").read_text()
 
 
-def test_eval_notes_a_mis_scaled_event_term(tmp_path):
-    from evennicer.eval.evaluate import event_term_note, event_term_summary
+def test_eval_event_term_medians(tmp_path):
+    from evennicer.eval.evaluate import event_term_summary
     from evennicer.slam.recorder import FRAME_COLUMNS
 
     p = tmp_path / "frames.csv"
@@ -319,6 +319,3 @@ def test_eval_notes_a_mis_scaled_event_term(tmp_path):
     e = event_term_summary(p)
     assert e == {"frames": 2, "event_loss_median": 2.0, "event_share_median": 0.75,
                  "event_mass_ratio_median": 45.0, "event_share_rgbd_median": 0.5}
-    assert "45 x the target's (median over 2 frames)" in event_term_note(e)
-    assert event_term_note(dict(e, event_mass_ratio_median=1.9)) is None
-    assert event_term_note(dict(e, event_mass_ratio_median=0.4)) is not None

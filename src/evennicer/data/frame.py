@@ -56,6 +56,10 @@ class Dataset:
     rgbd_step = 1
     #: where this layout keeps its events, for the error when they are missing (None: ours)
     events_hint: str | None = None
+    #: what the reader changed or noticed, logged by a run (a list per instance once initialised)
+    notes: list[str] | tuple[str, ...] = ()
+    #: what ``attach_events`` attached ({"path", "kind", ...}); None before
+    event_info: dict | None = None
 
     @property
     def default_events_path(self) -> Path | None:
@@ -105,9 +109,7 @@ class Dataset:
         self.poses: np.ndarray | None = None  # (N, 4, 4) GT c2w or None
         self.frame_ids: np.ndarray | None = None  # (N,) positions in the raw frame list
         self.event_source: Callable[[int], np.ndarray | None] | None = None
-        self.notes: list[str] = []  # what the reader changed or noticed (logged by a run)
-        #: what ``attach_events`` attached ({"path", "kind", ...}); None before
-        self.event_info: dict | None = None
+        self.notes = []
 
     def __len__(self) -> int:
         return len(self.timestamps)

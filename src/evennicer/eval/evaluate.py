@@ -106,8 +106,6 @@ def load_run(run_dir: str | Path, overrides: list[str] | None = None) -> RunData
 
 #: frames.csv columns whose medians ``event_term_summary`` reports
 EVENT_COLUMNS = ("event_loss", "event_share", "event_mass_ratio")
-#: a median predicted / target event mass outside [1 / MASS_WARN, MASS_WARN] gets a note
-MASS_WARN = 2.0
 
 
 def event_term_summary(path: Path) -> dict:
@@ -131,18 +129,6 @@ def event_term_summary(path: Path) -> dict:
     v = [r["event_share"] for r in use if r.get("rgbd") == 1 and np.isfinite(r.get("event_share", np.nan))]
     out["event_share_rgbd_median"] = float(np.median(v)) if v else None
     return out
-
-
-def event_term_note(summary: dict) -> str | None:
-    """A note when :func:`event_term_summary`'s median mass ratio is off by more than
-    :data:`MASS_WARN` either way, else None."""
-    ratio = summary.get("event_mass_ratio_median")
-    if ratio is None or 1 / MASS_WARN <= ratio <= MASS_WARN:
-        return None
-    return (f"the event prediction's mass is {ratio:.3g} x the target's (median over "
-            f"{summary['frames']} frames): a generator gain that does not fit the target's "
-            "down-sampling, or renders that do not show what the events do (an unfitted or "
-            "blurred map)")
 
 
 def open_gt_dataset(run: RunData, gt_path: str | Path | None):
@@ -361,9 +347,6 @@ def evaluate_run(run_dir: str | Path, ecfg: EvalConfig | None = None, *, gt: str
     except DataError as e:  # fewer than 2 finite poses
         notes.append(f"RPE skipped: {e}")
     res["event_term"] = event_term_summary(run.root / "frames.csv")
-    note = event_term_note(res["event_term"])
-    if note:
-        notes.append(note)
     extra: dict = {}
     if mesh:
         res["mesh"], res["depth_l1"] = _mesh_section(run, ds, ecfg, gt_mesh, notes, extra)
