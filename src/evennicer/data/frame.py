@@ -253,6 +253,22 @@ class SparseRGBD:
         return self.dataset.ground_truth(i)
 
 
+def read_frame_files(cpath: Path, dpath: Path, read_colour: Callable[[Path], np.ndarray],
+                     depth_scale: float, camera: PinholeCamera) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb (H, W, 3) uint8, depth (H, W) float32 m) of one frame's colour file (read by
+    ``read_colour``) and depth PNG (value / ``depth_scale``), checked against each other and
+    against the raw ``camera``'s size (one-line DataError naming the file)."""
+    from .io import read_depth_png
+
+    rgb = read_colour(cpath)
+    depth = read_depth_png(dpath, depth_scale)
+    check_sizes(str(cpath), rgb, depth)
+    if rgb.shape[:2] != (camera.height, camera.width):
+        raise DataError(f"{cpath}: image is {rgb.shape[1]}x{rgb.shape[0]}, camera config says "
+                        f"{camera.width}x{camera.height}")
+    return rgb, depth
+
+
 def check_sizes(path: str, rgb: np.ndarray, depth: np.ndarray) -> None:
     if rgb.shape[:2] != depth.shape[:2]:
         raise DataError(f"{path}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but depth is "

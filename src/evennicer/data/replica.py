@@ -18,8 +18,8 @@ from ..config import CameraConfig, DataConfig
 from ..config.loader import build
 from ..errors import DataError
 from ..geometry import PinholeCamera
-from .frame import Dataset, check_sizes
-from .io import read_depth_png, read_replica_traj, read_rgb
+from .frame import Dataset, read_frame_files
+from .io import read_replica_traj, read_rgb
 
 REPLICA_FPS = 30.0
 
@@ -72,13 +72,7 @@ class ReplicaDataset(Dataset):
 
     def _load(self, i: int):
         cpath, dpath = self.frame_files(i)
-        rgb = read_rgb(cpath)
-        depth = read_depth_png(dpath, self.depth_scale)
-        check_sizes(str(cpath), rgb, depth)
-        if rgb.shape[:2] != (self.raw_camera.height, self.raw_camera.width):
-            raise DataError(f"{cpath}: image is {rgb.shape[1]}x{rgb.shape[0]}, camera config says "
-                            f"{self.raw_camera.width}x{self.raw_camera.height}")
-        return rgb, depth
+        return read_frame_files(cpath, dpath, read_rgb, self.depth_scale, self.raw_camera)
 
 
 def read_meta(root: str | Path) -> dict:

@@ -39,8 +39,8 @@ import numpy as np
 from ..config import CameraConfig, DataConfig
 from ..errors import DataError
 from ..runs import atomic_path
-from .frame import Dataset, Frame, check_sizes
-from .io import read_depth_png, read_replica_traj
+from .frame import Dataset, Frame, read_frame_files
+from .io import read_replica_traj
 from .replica import _frame_indices, camera_from_config
 
 RPG_FPS = 30.0  # nominal clock of the timestamps (the files hold none)
@@ -138,13 +138,7 @@ class RPGDataset(Dataset):
 
     def _load(self, i: int):
         cpath, dpath = self.frame_files(i)
-        rgb = read_gray_as_rgb(cpath)
-        depth = read_depth_png(dpath, self.depth_scale)
-        check_sizes(str(cpath), rgb, depth)
-        if rgb.shape[:2] != (self.raw_camera.height, self.raw_camera.width):
-            raise DataError(f"{cpath}: image is {rgb.shape[1]}x{rgb.shape[0]}, camera config says "
-                            f"{self.raw_camera.width}x{self.raw_camera.height}")
-        return rgb, depth
+        return read_frame_files(cpath, dpath, read_gray_as_rgb, self.depth_scale, self.raw_camera)
 
 
 class RPGEventDataset(RPGDataset):
