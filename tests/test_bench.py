@@ -145,7 +145,7 @@ def test_vs_nice_suite_runs_what_the_tau5_comparison_ran(tmp_path):
     # the 8-preset comparison at tau 5: the CPU presets at the demo's iterations, 5 seeds
     s = load_suite("evennicer-vs-nice")
     jobs = expand_jobs(s, tmp_path)
-    assert len(jobs) == 8 * 5 * 5 and {j.tau for j in jobs} == {5}
+    assert len(jobs) == 8 * 6 * 5 and {j.tau for j in jobs} == {5}
     assert s.compare == ["default", "nice_x"] and s.events_args == ["--upsample", "4"]
     assert set(s.held_out) == {"room2", "office1", "office3", "office4"}
     assert all(sc.synth == {"preset": sc.name, "frames": 40, "width": 160, "height": 90, "speed": 2.0,
@@ -161,6 +161,14 @@ def test_vs_nice_suite_runs_what_the_tau5_comparison_ran(tmp_path):
         assert j.eval_args == ["--no-mesh", "--no-render"]
     own = ev.overrides[len(s.set):len(s.set) + 2]
     assert own == ["events.render_depth=initial", "events.prune_refresh=1"]
+    faithful = by[("room0", "faithful", 0)]  # the authors' loss as it ran (issue #23)
+    assert faithful.config == "synthetic/evennicer_tau5_faithful"
+    assert all(o in faithful.overrides for o in sizes + ["seed=0", "events.rgbd_every=5"])
+    from evennicer.config import load_config
+
+    fe = load_config(faithful.config, [o for o in faithful.overrides if not o.startswith("data.")]).events
+    assert (fe.loss, fe.reference, fe.render_depth, fe.downsample, fe.scale, fe.rgbd_every) == \
+        ("dense", "gt", "gt", "nearest", 0.3, 5)
     from evennicer.bench.runner import check_jobs
 
     assert check_jobs(s, [j for j in jobs if j.scene == "room0" and j.seed == 0]) == []  # keys valid

@@ -9,13 +9,15 @@
 # default with one choice undone each: samples at two depth renders of the guess and the pruning
 # pass on every iteration (`depth_initial`, the default before), the last RGB-D depth warped to
 # the guess with the pruning pass every iteration (`warp`) or every 2nd (`warp_pr2`; the default
-# reuses it for 4).
+# reuses it for 4); `faithful` = synthetic/evennicer_tau5 with events/faithful.yaml (the authors'
+# code as it ran: dense loss, GT reference, GT depth on event-only frames), added later
+# (issue #23): 8 x 6 x 5 = 240 runs with it.
 # Eval: ATE and RPE only. Table 3 holds the per-scene ATE mean ± std over seeds with F(n), RPE,
 # s/frame and tracking seconds per RGB-D / event-only frame; the groups table the four presets
 # the defaults were tuned on against the other four; `compare` the per-scene verdict.
 # `evennicer bench evennicer-vs-nice --jobs 2`; its tables: docs/benchmarks.md, "EvenNICER vs NICE-SLAM".
 name: evennicer-vs-nice
-description: 8 synthetic presets (160x90, 40 frames, speed 2) at tau 5, nice_x vs evennicer default and 3 event-loss variants, 5 seeds
+description: 8 synthetic presets (160x90, 40 frames, speed 2) at tau 5, nice_x vs evennicer default, 3 event-loss variants and the faithful loss, 5 seeds
 scenes:
   - {name: room0, synth: {preset: room0, frames: 40, width: 160, height: 90, speed: 2.0, seed: 0}}
   - {name: room1, synth: {preset: room1, frames: 40, width: 160, height: 90, speed: 2.0, seed: 0}}
@@ -35,6 +37,7 @@ methods:
      set: ["events.render_depth=warp", "events.prune_refresh=1"]}
   - {name: warp_pr2, config: synthetic/evennicer_tau5, events: true,
      set: ["events.render_depth=warp", "events.prune_refresh=2"]}
+  - {name: faithful, config: synthetic/evennicer_tau5_faithful, events: true}
 compare: [default, nice_x]
 tau: [5]
 seeds: [0, 1, 2, 3, 4]
