@@ -16,6 +16,15 @@ occupancy (``rendering.prune_screen``), float32 and bf16, followed by a breakdow
 24-sample pruned float32 iteration (pruning pass, differentiable pass, backward, rest) and an
 alternating A/B of the screen with what it skipped. The random-map figures above cannot show
 pruning: a random decoder is semi-transparent everywhere.
+
+``--event-scene DIR`` (a synthetic dataset with its events, ``evennicer events DIR``) times the
+faithful EvenNICER tracking iteration (``synthetic/evennicer_tau5_faithful``: the dense event
+loss, GT depth placing the samples) on frame 1, an event-only frame, against frame 0 mapped at
+its GT pose: the event term built by the SLAM's own ``build_extra_terms``, its whole
+``events.scale`` render (``--event-scale``, default the paper's 0.15: 102x180 at 1200x680) at
+32 + 16 samples per ray, pruning off (as the authors') and on (``rendering.prune_eps``), one
+loss + backward, then one ``Tracker.track`` of the frame (``tracking.iters`` iterations) with the
+event mass ratio it ends on (predicted / target, about 1 when the gain is right).
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ from evennicer.slam.model import SceneModel, scene_bound
 from evennicer.slam.render import render_rays
 
 ROOM0 = [[-2.9, 8.9], [-3.2, 5.5], [-3.5, 3.3]]
+FAITHFUL = "synthetic/evennicer_tau5_faithful"  # --event-scene: the faithful EvenNICER preset
 SCREEN = RenderingConfig().prune_screen  # the default middle-occupancy screen of the pruning pass
 DEV = torch.device("cpu")  # --device
 
@@ -161,6 +171,68 @@ def bench_tracker_on_map(scene: str, map_iters: int, iters: int, threads: list[i
         _time_tracker(model, cfg, ds, f1, c2w, iters, bf16)
         _breakdown(model, cfg, ds, f1, c2w, iters)
         _screen_ab(model, cfg, ds, frames, c2ws, iters)
+
+
+def bench_faithful_on_map(scene: str, map_iters: int, iters: int, scale: float, threads: int) -> None:
+    """The faithful EvenNICER tracking iteration on an event-only frame (see the module docs)."""
+    import dataclasses
+
+    import numpy as np
+
+    from evennicer.config import load_config
+    from evennicer.data import SparseRGBD, open_dataset
+    from evennicer.events.attach import attach_events
+    from evennicer.slam.mapper import Mapper
+    from evennicer.slam.system import build_extra_terms, make_model, resolve_bound
+    from evennicer.slam.tracker import ReferenceFrame, Tracker
+
+    torch.set_num_threads(threads)
+    cfg = load_config(FAITHFUL, [f"data.path={scene}", f"mapping.iters_first={map_iters}",
+                                 f"events.scale={scale}", "rendering.n_samples=32",
+                                 "rendering.n_surface=16"])
+    base = attach_events(open_dataset(cfg.camera, cfg.data))
+    ds = SparseRGBD(base, cfg.events.rgbd_every)
+    if len(ds) < 2 or ds.is_rgbd(1):
+        raise SystemExit(f"slam_speed.py: {scene}: --event-scene needs frame 1 event-only (2+ frames)")
+    model = make_model(cfg, resolve_bound(cfg, base, ds)[0], DEV)
+    f0, f1 = ds[0], ds[1]
+    c0, c1 = np.asarray(f0.c2w, dtype=np.float64), np.asarray(f1.c2w, dtype=np.float64)
+    t0 = time.perf_counter()
+    Mapper(cfg.mapping, cfg.decoders, cfg.rendering, base.camera, DEV).map_frame(
+        model, f0.rgb, f0.depth, c0, [], first=True)
+    _sync()
+    print(f"faithful EvenNICER tracking on a real map: {scene}, {base.camera.width}x"
+          f"{base.camera.height}, frame 0 mapped at GT ({map_iters} iterations, "
+          f"{time.perf_counter() - t0:.0f} s), {threads} threads")
+    ref = ReferenceFrame(0, f0.rgb, f0.depth, c0)
+    print(f"{'render':>8} {'samples':>7} {'prune':>6} | {'iter ms':>8} {'(cpu)':>7} | "
+          f"{'track s':>7} {'iters':>5} {'ms/iter':>8} {'mass ratio':>10}")
+    for prune in sorted({0.0, cfg.rendering.prune_eps}):
+        c = dataclasses.replace(cfg, rendering=dataclasses.replace(cfg.rendering, prune_eps=prune))
+        (term,) = build_extra_terms(c, model, ds, DEV)
+        term.begin_frame(f0, c0, ReferenceFrame(-1, None, None, c0), True, 0)
+        term.end_frame(f0, c0)
+        n_it = term.iterations(False, c.tracking.iters)
+        term.begin_frame(f1, c1, ref, False, n_it)
+        pose0 = torch.as_tensor(c1, dtype=torch.float32, device=DEV)
+        with model.frozen():
+            def step(term=term, pose0=pose0):
+                pose = pose0.clone().requires_grad_()
+                term.loss(pose, 0).backward()
+
+            w, cpu = time_it(step, iters)
+        tracker = Tracker(c.tracking, c.rendering, base.camera, DEV, c.seed)
+        _sync()
+        t = time.perf_counter()
+        res = tracker.track(model, None, None, c1, [term], iters=n_it,
+                            lr=term.learning_rate(False, c.tracking.lr),
+                            trans_lr_factor=term.trans_lr_factor(False), best_pose=term.best_pose)
+        _sync()
+        ts = time.perf_counter() - t
+        ratio = res.diagnostics.get("event_mass_ratio", float("nan"))
+        print(f"{term.h:>4}x{term.w:<3} {c.rendering.n_samples}+{c.rendering.n_surface:<4} "
+              f"{prune:>6g} | {w:8.1f} {cpu:7.1f} | {ts:7.2f} {res.iters:>5} "
+              f"{1e3 * ts / max(1, res.iters):8.1f} {ratio:10.2f}", flush=True)
 
 
 def _cpu_row_tracker(cfg, ds, screen: float | None):
@@ -312,6 +384,10 @@ def main() -> None:
     ap.add_argument("--no-lookup", action="store_true", help="skip the lookup-only figures")
     ap.add_argument("--scene", default=None, help="synthetic dataset dir: time the tracker on a real map")
     ap.add_argument("--map-iters", type=int, default=300, help="first-frame mapping iterations (--scene)")
+    ap.add_argument("--event-scene", default=None,
+                    help="synthetic dataset dir with events: time the faithful EvenNICER iteration")
+    ap.add_argument("--event-scale", type=float, default=0.15,
+                    help="events.scale of --event-scene (default 0.15, the paper's s)")
     ap.add_argument("--only-scene", action="store_true", help="only the real-map figures")
     ap.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (on CUDA the "
                                                     "lookup is grid_sample; numba is CPU-only)")
@@ -333,9 +409,12 @@ def main() -> None:
     if args.scene:
         bench_tracker_on_map(args.scene, args.map_iters, args.iters,
                              [int(x) for x in args.threads.split(",")], bf16)
-        if args.only_scene:
-            print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
-            return
+    if args.event_scene:
+        bench_faithful_on_map(args.event_scene, args.map_iters, args.iters, args.event_scale,
+                              int(args.threads.split(",")[0]))
+    if args.only_scene and (args.scene or args.event_scene):
+        print(f"loadavg after {tuple(round(x, 2) for x in os.getloadavg())}")
+        return
     if not args.no_lookup:
         torch.set_num_threads(int(args.threads.split(",")[0]))
         bench_lookup(args.iters)
