@@ -126,3 +126,18 @@ class AnalyticScene(torch.nn.Module):
         in_box = d_box < 0.01
         rgb = torch.where(in_box[:, None], 0.8 * rgb[:, [2, 0, 1]], rgb)
         return raw, rgb
+
+
+def stream_event_counts(rgbs: list[np.ndarray], timestamps, h: int, w: int) -> list[np.ndarray]:
+    """ESIM stream events between consecutive frames ``rgbs`` ((H, W, 3) float32) as (2, h, w)
+    int32 [neg, pos] counts per frame; frame 0 gets zeros."""
+    from evennicer.config import SimulatorConfig
+    from evennicer.events.esim import EventSimulator
+    from evennicer.events.intensity import log_intensity
+
+    sim = EventSimulator(SimulatorConfig(), h, w)
+    sim.init(log_intensity(rgbs[0]), float(timestamps[0]))
+    out = [np.zeros((2, h, w), np.int32)]
+    for k in range(1, len(rgbs)):
+        out.append(sim.step(log_intensity(rgbs[k]), float(timestamps[k])).counts(h, w))
+    return out

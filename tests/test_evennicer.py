@@ -23,11 +23,10 @@ import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from evennicer.config import RenderingConfig, SimulatorConfig, load_config
+import slam_toy
+from evennicer.config import RenderingConfig, load_config
 from evennicer.data import Dataset, Frame, SparseRGBD
-from evennicer.events.esim import EventSimulator
 from evennicer.events.generators import AnalyticEventGenerator
-from evennicer.events.intensity import log_intensity
 from evennicer.geometry import PinholeCamera, backproject, se3_exp
 from evennicer.slam import event_loss as el
 from evennicer.slam.render import render_image
@@ -101,12 +100,7 @@ class MemDataset(Dataset):
                                depth=torch.as_tensor(d))
             self.rgb.append(out.rgb.clamp(0, 1).numpy().astype(np.float32))
             self.depth.append(np.asarray(d, dtype=np.float32))
-        sim = EventSimulator(SimulatorConfig(), CAM.height, CAM.width)
-        sim.init(log_intensity(self.rgb[0]), float(self.timestamps[0]))
-        self.events = [np.zeros((2, CAM.height, CAM.width), np.int32)]
-        for k in range(1, len(self.rgb)):
-            ev = sim.step(log_intensity(self.rgb[k]), float(self.timestamps[k]))
-            self.events.append(ev.counts(CAM.height, CAM.width))
+        self.events = slam_toy.stream_event_counts(self.rgb, self.timestamps, CAM.height, CAM.width)
         self.event_source = lambda i: self.events[i]
 
     def __len__(self) -> int:

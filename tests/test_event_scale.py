@@ -24,10 +24,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from evennicer.config import SimulatorConfig, load_config
+import slam_toy
+from evennicer.config import load_config
 from evennicer.data import Dataset, Frame, SparseRGBD
-from evennicer.events.esim import EventSimulator
-from evennicer.events.intensity import log_intensity
 from evennicer.geometry import PinholeCamera, backproject
 from evennicer.slam import event_loss as el
 from evennicer.slam.render import render_image
@@ -51,12 +50,7 @@ class EventFrames(Dataset):
         self.poses = np.asarray(poses, dtype=np.float64)
         self.rgb = [np.asarray(r, np.float32) for r in rgbs]
         self.depth = [np.asarray(d, np.float32) for d in depths]
-        sim = EventSimulator(SimulatorConfig(), CAM.height, CAM.width)
-        sim.init(log_intensity(self.rgb[0]), float(self.timestamps[0]))
-        self.ev = [np.zeros((2, CAM.height, CAM.width), np.int32)]
-        for k in range(1, len(self.rgb)):
-            step = sim.step(log_intensity(self.rgb[k]), float(self.timestamps[k]))
-            self.ev.append(step.counts(CAM.height, CAM.width))
+        self.ev = slam_toy.stream_event_counts(self.rgb, self.timestamps, CAM.height, CAM.width)
         self.event_source = lambda i: self.ev[i]
 
     def __len__(self) -> int:
