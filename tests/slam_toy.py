@@ -141,3 +141,22 @@ def stream_event_counts(rgbs: list[np.ndarray], timestamps, h: int, w: int) -> l
     for k in range(1, len(rgbs)):
         out.append(sim.step(log_intensity(rgbs[k]), float(timestamps[k])).counts(h, w))
     return out
+
+
+def pose_perturbations() -> list[tuple[str, np.ndarray]]:
+    """(name, (4, 4)) right-multiplied perturbations: ±2 cm along and ±1 degree about each
+    camera axis ("tx+1", ..., "rz-1")."""
+    out = []
+    for ax in range(3):
+        for sgn in (1.0, -1.0):
+            T = np.eye(4)
+            T[ax, 3] = 0.02 * sgn
+            out.append((f"t{'xyz'[ax]}{sgn:+.0f}", T))
+    for ax in range(3):
+        for sgn in (1.0, -1.0):
+            rv = np.zeros(3)
+            rv[ax] = np.radians(1.0) * sgn
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
+            out.append((f"r{'xyz'[ax]}{sgn:+.0f}", T))
+    return out

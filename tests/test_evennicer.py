@@ -149,22 +149,6 @@ def _term(world, mode: str = "default", **kw) -> el.EventTerm:
     return term
 
 
-def _perturbations():
-    out = []
-    for ax in range(3):
-        for sgn in (1.0, -1.0):
-            T = np.eye(4)
-            T[ax, 3] = 0.02 * sgn
-            out.append((f"t{'xyz'[ax]}{sgn:+.0f}", T))
-    for ax in range(3):
-        for sgn in (1.0, -1.0):
-            T = np.eye(4)
-            rv = np.zeros(3)
-            rv[ax] = np.radians(1.0) * sgn
-            T[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
-            out.append((f"r{'xyz'[ax]}{sgn:+.0f}", T))
-    return out
-
 
 def _value(term, T) -> float:
     with torch.no_grad():
@@ -184,7 +168,7 @@ def test_event_loss_lowest_at_true_pose(world, kw):
     assert term.active and term.window.ref_index == 5
     P = ds.poses[T_TEST]
     l0 = _value(term, P)
-    worse = {name: _value(term, P @ T) / l0 for name, T in _perturbations()}
+    worse = {name: _value(term, P @ T) / l0 for name, T in slam_toy.pose_perturbations()}
     assert all(r > 1.0 for r in worse.values()), worse
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from scipy.spatial.transform import Rotation
 
 import slam_toy
 from evennicer.config import load_config
@@ -203,23 +202,6 @@ def test_predicted_and_target_event_mass_agree_at_the_true_poses(standin_world, 
 # ---------------------------------------------------------------------------- lowest at the truth
 
 
-def perturbations():
-    """±2 cm along each axis and ±1 degree about each axis (camera frame)."""
-    out = []
-    for ax in range(3):
-        for sgn in (1.0, -1.0):
-            T = np.eye(4)
-            T[ax, 3] = 0.02 * sgn
-            out.append((f"t{'xyz'[ax]}{sgn:+.0f}", T))
-    for ax in range(3):
-        for sgn in (1.0, -1.0):
-            rv = np.zeros(3)
-            rv[ax] = np.radians(1.0) * sgn
-            T = np.eye(4)
-            T[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
-            out.append((f"r{'xyz'[ax]}{sgn:+.0f}", T))
-    return out
-
 
 NOT_LOWEST = {
     # measured on this fixture (loss at the perturbed pose / at the true pose); on a map fitted
@@ -245,7 +227,7 @@ def test_event_loss_lowest_at_true_pose_on_a_fitted_map(fitted_world, mode):
     assert term.active and term.window.ref_index == TAU
     P = ds.poses[T_TEST]
     l0 = value(term, P)
-    worse = {name: round(value(term, P @ T) / l0, 4) for name, T in perturbations()}
+    worse = {name: round(value(term, P @ T) / l0, 4) for name, T in slam_toy.pose_perturbations()}
     assert all(r > 1.0 for r in worse.values()), worse
 
 
