@@ -108,6 +108,85 @@ def test_resume_gives_the_same_trajectory(tmp_path):
     assert not np.allclose(a["est"][1:], a["gt"][1:], atol=1e-7)  # it really tracked
 
 
+def _map_sums(slam):
+    """Instrument ``slam``: the parameter sum of the map after each mapping call, and of the map
+    each tracked frame was tracked against."""
+    def total(model):
+        return round(float(sum(p.detach().double().sum() for p in model.parameters())), 6)
+
+    after_map, seen = [], []
+    orig_map, orig_track = slam.mapper.map_frame, slam.tracker.track
+
+    def map_frame(model, *a, **k):
+        out = orig_map(model, *a, **k)
+        after_map.append(total(model))
+        return out
+
+    def track(model, *a, **k):
+        seen.append(total(model))
+        return orig_track(model, *a, **k)
+
+    slam.mapper.map_frame, slam.tracker.track = map_frame, track
+    return after_map, seen
+
+
+@pytest.mark.parametrize("sync", ["strict", "loose"])
+def test_loose_sync_tracks_against_the_map_one_mapping_call_behind(sync):
+    slam = SLAM(tiny(f"mapping.sync={sync}", "output.mesh=false"), slam_toy.ToyDataset(6), CPU)
+    after_map, seen = _map_sums(slam)
+    assert slam.run()["status"] == "completed"
+    m0, m2, m4 = after_map  # mapping frames 0, 2, 4 (every_frame 2)
+    if sync == "strict":
+        assert seen == [m0, m0, m2, m2, m4]  # frames 1..5
+    else:
+        assert seen == [m0, m0, m0, m0, m2]  # frame 4 is tracked before the call of frame 2 ends
+        assert slam.tracking_model is not slam.model
+    assert slam.state.last_mapped == 4 and len(slam.state.est) == 6
+
+
+def test_loose_sync_is_deterministic_and_resumes_to_the_same_trajectory(tmp_path):
+    cfg = tiny("mapping.sync=loose", "output.ckpt_every=2", "output.mesh=false")
+    a = run_slam(cfg, slam_toy.ToyDataset(7), CPU, RunDir.create(tmp_path / "a"))
+    b = run_slam(cfg, slam_toy.ToyDataset(7), CPU, RunDir.create(tmp_path / "b"))
+    assert a["status"] == b["status"] == "completed"
+    ta, tb = (np.load(tmp_path / r / "traj.npz")["est"] for r in "ab")
+    np.testing.assert_array_equal(ta, tb)
+    run_slam(cfg, slam_toy.ToyDataset(7), CPU, RunDir.create(tmp_path / "c"), stop_after=5)
+    rest = run_slam(cfg, slam_toy.ToyDataset(7), CPU, RunDir.create(tmp_path / "c", resume=True),
+                    resume=True)
+    assert rest["status"] == "completed"
+    np.testing.assert_allclose(np.load(tmp_path / "c" / "traj.npz")["est"], ta, atol=1e-5, rtol=0)
+    strict = run_slam(tiny("output.ckpt_every=2", "output.mesh=false"), slam_toy.ToyDataset(7), CPU,
+                      RunDir.create(tmp_path / "s"))
+    assert strict["status"] == "completed"
+    assert not np.allclose(np.load(tmp_path / "s" / "traj.npz")["est"], ta, atol=1e-7)
+
+
+def test_loose_sync_raises_the_mapping_thread_error_and_stops():
+    slam = SLAM(tiny("mapping.sync=loose"), slam_toy.ToyDataset(8), CPU)
+    orig = slam.mapper.map_frame
+    calls = []
+
+    def map_frame(model, *a, first=False, **k):
+        calls.append(first)
+        if not first:
+            raise FloatingPointError("mapper broke")
+        return orig(model, *a, first=first, **k)
+
+    slam.mapper.map_frame = map_frame
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # halved inside the run, restored after it
+    try:
+        with pytest.raises(FloatingPointError, match="mapper broke"):
+            slam.run()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+    assert calls == [True, False]  # the error surfaced at the next collection, nothing ran after
+    assert len(slam.state.frame_ids) == 4  # frames 0-3; frame 4 collected frame 2's call
+    assert slam._pool is None
+
+
 def test_resume_refuses_a_checkpoint_of_another_version(tmp_path):
     cfg = tiny("output.ckpt_every=2", "output.mesh=false")
     out = tmp_path / "run"
