@@ -50,24 +50,33 @@ class RPGExport:
     overrides: list[str] = field(default_factory=list)
 
 
-def distorted_ray_directions(camera: PinholeCamera, supersample: int = 1) -> np.ndarray:
+def distorted_ray_directions(camera: PinholeCamera, supersample: int = 1,
+                             model: str = "radtan") -> np.ndarray:
     """Camera-frame directions (k*k, H*W, 3) float64, z = 1, of the rays through a k x k grid of
-    sub-pixel positions of every pixel (the pixel centre for k = 1) of the *distorted* camera:
-    each position is undistorted with OpenCV's iterative solver to convergence."""
+    sub-pixel positions of every pixel (the pixel centre for k = 1) of the *distorted* camera
+    (``model``: radtan / plumb_bob or equidistant, ``geometry.distort_normalized``): each position
+    is undistorted with OpenCV's iterative solver to convergence (``cv2.fisheye`` for equidistant)
+    and checked by projecting it back."""
+    from ..geometry import distort_normalized
+
     k = max(1, int(supersample))
     off = (np.arange(k) + 0.5) / k - 0.5
     v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
     pts = np.concatenate([np.stack([u + du, v + dv], -1).reshape(-1, 2) for dv in off for du in off])
     if camera.distortion and any(abs(d) > 0 for d in camera.distortion):
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-        # OpenCV 4 has the criteria in undistortPointsIter, OpenCV 5 in undistortPoints itself
-        solve = getattr(cv2, "undistortPointsIter", cv2.undistortPoints)
         dist = np.asarray(camera.distortion, np.float64)
-        xy = solve(pts.reshape(-1, 1, 2), camera.K, dist, R=np.eye(3), P=np.eye(3),
-                   criteria=crit).reshape(-1, 2)
-        xyz = np.concatenate([xy, np.ones((len(xy), 1))], 1)
-        back, _ = cv2.projectPoints(xyz, np.zeros(3), np.zeros(3), camera.K, dist)
-        err = np.abs(back.reshape(-1, 2) - pts).max(1)
+        if model == "equidistant":
+            xy = cv2.fisheye.undistortPoints(pts.reshape(-1, 1, 2), camera.K, dist, R=np.eye(3),
+                                             P=np.eye(3), criteria=crit).reshape(-1, 2)
+        else:
+            # OpenCV 4 has the criteria in undistortPointsIter, OpenCV 5 in undistortPoints itself
+            solve = getattr(cv2, "undistortPointsIter", cv2.undistortPoints)
+            xy = solve(pts.reshape(-1, 1, 2), camera.K, dist, R=np.eye(3), P=np.eye(3),
+                       criteria=crit).reshape(-1, 2)
+        xyd = distort_normalized(xy, model, camera.distortion)
+        back = np.stack([camera.fx * xyd[:, 0] + camera.cx, camera.fy * xyd[:, 1] + camera.cy], 1)
+        err = np.abs(back - pts).max(1)
         if not err.max() < 1e-6:
             k = int(np.argmax(err))
             raise DataError(f"distortion {list(camera.distortion)}: no undistorted ray reprojects to "

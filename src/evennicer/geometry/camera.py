@@ -117,3 +117,53 @@ def warp_depth(cam: PinholeCamera, depth: np.ndarray, src_c2w: np.ndarray, c2w: 
     out[~np.isfinite(out)] = 0.0
     return out
 
+
+
+#: lens distortion models of :func:`distort_normalized`: radtan = plumb_bob (OpenCV / ROS, k1 k2
+#: p1 p2 [k3 [k4 k5 k6]]), equidistant (OpenCV fisheye / Kalibr, k1 k2 k3 k4)
+DISTORTION_MODELS = ("radtan", "plumb_bob", "equidistant")
+
+
+def distort_normalized(xy: np.ndarray, model: str, coeffs) -> np.ndarray:
+    """Undistorted normalised image points (N, 2) = (X/Z, Y/Z) -> distorted ones (N, 2).
+
+    radtan / plumb_bob (OpenCV's ``projectPoints``): r2 = x^2 + y^2,
+    x' = x (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3) + 2 p1 x y + p2 (r2 + 2 x^2),
+    y' likewise with p1 (r2 + 2 y^2) + 2 p2 x y; missing coefficients are 0.
+    equidistant (OpenCV's ``fisheye.projectPoints``): theta = atan(r),
+    theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), x' = x theta_d / r.
+    No coefficients: the points unchanged."""
+    xy = np.asarray(xy, np.float64)
+    c = [float(v) for v in coeffs]
+    if not any(c):
+        return xy.copy()
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    if model == "equidistant":
+        k1, k2, k3, k4 = (c + [0.0] * 4)[:4]
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        t2 = th * th
+        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        s = np.where(r > 1e-12, thd / np.where(r > 1e-12, r, 1.0), 1.0)
+        return np.stack([x * s, y * s], 1)
+    if model not in ("radtan", "plumb_bob"):
+        raise ValueError(f"distortion model must be one of {', '.join(DISTORTION_MODELS)}, got {model!r}")
+    k1, k2, p1, p2, k3, k4, k5, k6 = (c + [0.0] * 8)[:8]
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    return np.stack([x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                     y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], 1)
+
+
+def project_distorted(cam: PinholeCamera, model: str, pts_cam: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N, 3) -> pixels (N, 2) of ``cam`` through its lens (``model``,
+    ``cam.distortion``) and z (N,); points with z <= 1e-9 get NaN pixels."""
+    p = np.asarray(pts_cam, np.float64)
+    z = p[:, 2]
+    ok = z > 1e-9
+    zs = np.where(ok, z, 1.0)
+    xy = distort_normalized(p[:, :2] / zs[:, None], model, cam.distortion)
+    uv = np.stack([cam.fx * xy[:, 0] + cam.cx, cam.fy * xy[:, 1] + cam.cy], 1)
+    uv[~ok] = np.nan
+    return uv, z
