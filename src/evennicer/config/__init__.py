@@ -7,6 +7,7 @@ from .schema import (
     DataConfig,
     DecodersConfig,
     EvalConfig,
+    EventCameraConfig,
     EventsConfig,
     GridConfig,
     MappingConfig,
@@ -17,7 +18,7 @@ from .schema import (
 )
 
 __all__ = [
-    "CameraConfig", "Config", "DataConfig", "DecodersConfig", "EvalConfig", "EventsConfig",
-    "GridConfig", "MappingConfig", "OutputConfig", "RenderingConfig", "SimulatorConfig",
+    "CameraConfig", "Config", "DataConfig", "DecodersConfig", "EvalConfig", "EventCameraConfig",
+    "EventsConfig", "GridConfig", "MappingConfig", "OutputConfig", "RenderingConfig", "SimulatorConfig",
     "TrackingConfig", "config_from_dict", "dump_yaml", "load_config", "resolve_config_path", "to_dict",
 ]

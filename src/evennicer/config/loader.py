@@ -262,16 +262,56 @@ def build(cls: type, data: dict, prov: dict, prefix: str = "") -> Any:
     return cls(**kwargs)
 
 
+def apply_event_calib(data: dict, prov: dict) -> None:
+    """``event_camera.calib: FILE``: the ``event_camera`` section of FILE (a path relative to the
+    working directory) fills the ``event_camera`` keys that no file or ``--set`` gave; those
+    keys' errors then name FILE."""
+    sec = data.get("event_camera")
+    if not isinstance(sec, dict) or sec.get("calib") is None:
+        return
+    where = _source(prov, "event_camera.calib")
+    if not isinstance(sec["calib"], str):
+        raise ConfigError(f"{where}: event_camera.calib: expected a file name, got {sec['calib']!r}")
+    path = Path(sec["calib"])
+    if not path.is_file():
+        raise ConfigError(f"{where}: event_camera.calib: no such file {path}")
+    calib = _read_yaml(path)
+    own = calib.get("event_camera")
+    if not isinstance(own, dict) or set(calib) != {"event_camera"}:
+        raise ConfigError(f"{path}: expected one section, event_camera (a rig calibration file), "
+                          f"got {', '.join(map(str, calib)) or 'none'}")
+    if own.get("calib") is not None:
+        raise ConfigError(f"{path}: event_camera.calib: a calibration file may not name another")
+    for k, v in own.items():
+        if k not in sec:
+            sec[k] = v
+            prov[f"event_camera.{k}"] = str(path)
+
+
+def _checked(cfg: Config, prov: dict) -> Config:
+    """Checks across keys of a section (``EventCameraConfig.problems``), errors naming the file.
+    ``event_camera.calib`` is consumed: the resolved config holds the file's values and
+    ``calib: null``, so a run's config.yaml repeats it without the file."""
+    for key, want in cfg.event_camera.problems():
+        raise ConfigError(f"{_source(prov, key)}: {key}: expected {want}")
+    if cfg.event_camera.calib is None:
+        return cfg
+    return dataclasses.replace(cfg, event_camera=dataclasses.replace(cfg.event_camera, calib=None))
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Resolve a config file (or the defaults when ``path`` is None) plus ``--set`` overrides."""
+    """Resolve a config file (or the defaults when ``path`` is None) plus ``--set`` overrides
+    (then ``event_camera.calib``, :func:`apply_event_calib`)."""
     data, prov = load_raw(path) if path is not None else ({}, {})
     apply_overrides(data, prov, overrides or [])
-    return build(Config, data, prov)
+    apply_event_calib(data, prov)
+    return _checked(build(Config, data, prov), prov)
 
 
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     prov = {k: source for k in data}
-    return build(Config, data, prov)
+    apply_event_calib(data, prov)
+    return _checked(build(Config, data, prov), prov)
 
 
 def to_dict(cfg: Any) -> dict:

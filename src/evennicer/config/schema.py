@@ -253,6 +253,80 @@ class EventsConfig:
                                 "warp = the last RGB-D frame's depth warped to the guess")
 
 
+IDENTITY4 = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+
+
+@dataclass
+class EventCameraConfig:
+    """The event camera of the rig (:mod:`evennicer.events.rig`). The defaults are the co-located camera: the
+    events are on the RGB camera's raw sensor, lens and clock (``camera``), as before rigs existed.
+    Conventions: ``T_rgb_event`` maps event-camera coordinates to RGB-camera coordinates,
+    p_rgb = T_rgb_event p_event (so the event camera's pose is c2w_rgb @ T_rgb_event), both
+    OpenCV cameras; the clocks: t_rgb = t_event + time_offset."""
+
+    calib: str | None = opt(None, doc="YAML file (`evennicer events --set event_camera...` writes "
+                                      "rig.yaml) whose event_camera section fills the keys not set "
+                                      "here; read at load (the resolved config holds its values)")
+    height: int | None = opt(None, lo=1, doc="event sensor height, px; null (with width, fx, fy, "
+                                             "cx, cy) = the RGB camera's raw sensor")
+    width: int | None = opt(None, lo=1, doc="event sensor width, px; null = camera.width")
+    fx: float | None = opt(None, lo=0.0, doc="event camera focal length in x, px; null = camera.fx")
+    fy: float | None = opt(None, lo=0.0, doc="event camera focal length in y, px; null = camera.fy")
+    cx: float | None = opt(None, doc="event camera principal point x, px; null = camera.cx")
+    cy: float | None = opt(None, doc="event camera principal point y, px; null = camera.cy")
+    distortion_model: str = opt("radtan", choices=("radtan", "plumb_bob", "equidistant"),
+                                doc="radtan = plumb_bob (OpenCV k1 k2 p1 p2 [k3 [k4 k5 k6]]) or "
+                                    "equidistant (OpenCV fisheye / Kalibr k1 k2 k3 k4)")
+    distortion: list[float] | None = opt(None, doc="its coefficients; [] = none; null = "
+                                                   "camera.distortion with null intrinsics, else none")
+    T_rgb_event: list[list[float]] = opt(IDENTITY4, doc="4x4 rigid transform, event-camera to "
+                                                        "RGB-camera coordinates (m)")
+    time_offset: float = opt(0.0, doc="s; t_rgb = t_event + time_offset (added to every event time)")
+    hot_pixels: list[list[int]] = opt([], doc="[[x, y], ...] event-sensor pixels whose events are "
+                                              "dropped")
+    hot_pixel_factor: float | None = opt(None, lo=1.0, doc="also drop pixels with more than this "
+                                         "x the median event count (of pixels with events) over "
+                                         "the recording; null = off")
+    warp_depth: str = opt("rgbd", choices=("rgbd", "plane"),
+                          doc="an offset camera's events reach the RGB grid through the depth of "
+                              "the latest RGB-D frame (rgbd) or a plane at plane_depth")
+    plane_depth: float = opt(2.0, lo=1e-3, doc="m; the plane of warp_depth = plane, and the depth "
+                                               "of pixels without one")
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, what was expected) for each value the types and ranges alone do not catch."""
+        out: list[tuple[str, str]] = []
+        intr = {"height": self.height, "width": self.width, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy}
+        given = [k for k, v in intr.items() if v is not None]
+        if given and len(given) < len(intr):
+            missing = [k for k in intr if intr[k] is None]
+            out.append((f"event_camera.{given[0]}", "height, width, fx, fy, cx and cy set "
+                        f"together (missing: {', '.join(missing)})"))
+        n = len(self.distortion or [])
+        counts = "0 or 4" if self.distortion_model == "equidistant" else "0, 4, 5 or 8"
+        if n not in ((0, 4) if self.distortion_model == "equidistant" else (0, 4, 5, 8)):
+            out.append(("event_camera.distortion", f"{counts} coefficients for "
+                        f"{self.distortion_model}, got {n}"))
+        T = self.T_rgb_event
+        if len(T) != 4 or any(len(r) != 4 for r in T) or [float(v) for v in T[3]] != [0, 0, 0, 1]:
+            out.append(("event_camera.T_rgb_event", "a 4x4 matrix with last row [0, 0, 0, 1]"))
+        else:
+            R = [r[:3] for r in T[:3]]
+            off = max(abs(sum(R[i][k] * R[j][k] for k in range(3)) - (i == j))
+                      for i in range(3) for j in range(3))
+            det = (R[0][0] * (R[1][1] * R[2][2] - R[1][2] * R[2][1])
+                   - R[0][1] * (R[1][0] * R[2][2] - R[1][2] * R[2][0])
+                   + R[0][2] * (R[1][0] * R[2][1] - R[1][1] * R[2][0]))
+            if off > 1e-5 or det < 0:
+                out.append(("event_camera.T_rgb_event", "a rigid transform (rotation orthonormal "
+                            f"to 1e-5 with det +1; off by {off:.2g}, det {det:.3g})"))
+        bad = [p for p in self.hot_pixels if len(p) != 2 or min(p) < 0]
+        if bad:
+            out.append(("event_camera.hot_pixels", f"[x, y] pairs of pixel indices >= 0, got {bad[0]}"))
+        return out
+
+
 @dataclass
 class EvalConfig:
     """``evennicer eval``. Depth-L1 views are CPU-sized by default (the paper: 1000 views, 500 px)."""
@@ -308,5 +382,6 @@ class Config:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     events: EventsConfig = field(default_factory=EventsConfig)
+    event_camera: EventCameraConfig = field(default_factory=EventCameraConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
