@@ -61,7 +61,8 @@ def main(args) -> int:
     if cfg.events.enabled:
         from ..events.attach import attach_events, check_event_source
 
-        attach_events(dataset, cfg.data.events_path, topic=cfg.data.events_topic)
+        attach_events(dataset, cfg.data.events_path, topic=cfg.data.events_topic,
+                      rig=cfg.event_camera, rgbd_every=cfg.events.rgbd_every)
         notes += check_event_source(dataset)
     dataset.notes = notes
     viewer = None

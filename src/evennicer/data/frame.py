@@ -60,6 +60,9 @@ class Dataset:
     notes: list[str] | tuple[str, ...] = ()
     #: what ``attach_events`` attached ({"path", "kind", ...}); None before
     event_info: dict | None = None
+    #: ``i -> (H, W) bool``: the frame pixels an offset event camera sees (``attach_events``
+    #: with a rig; elsewhere the events carry no information); None = every pixel
+    event_coverage: Callable[[int], np.ndarray] | None = None
 
     @property
     def default_events_path(self) -> Path | None:
@@ -169,6 +172,10 @@ class Dataset:
     def __iter__(self):
         for i in range(len(self)):
             yield self[i]
+
+    def depth(self, i: int) -> np.ndarray:
+        """Frame ``i``'s depth (H, W) float32 m as ``self[i]`` gives it, without its events."""
+        return self._prepare(*self._load(i % len(self)))[1]
 
     # -- the FrameSource interface (every frame of a plain dataset has its RGB-D) --------------
     def events(self, i: int) -> np.ndarray | None:

@@ -439,7 +439,8 @@ def replay(run_dir: str | Path, sink: Sink, frames: tuple[int | None, int | None
         from ..events.attach import attach_events
 
         try:
-            attach_events(ds, cfg.data.events_path, topic=cfg.data.events_topic)
+            attach_events(ds, cfg.data.events_path, topic=cfg.data.events_topic,
+                          rig=cfg.event_camera, rgbd_every=cfg.events.rgbd_every)
         except EvennicerError as e:
             notes.append(f"no event images ({e})")
     stats = read_frames_csv(run.root / "frames.csv")

@@ -10,12 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import EventCameraConfig
 from ..data.frame import Dataset
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 from .event_images_h5 import EventImages
 from .event_pngs import list_event_pngs, read_event_png
 from .images import integrate
 from .raw_readers import H5_SUFFIXES, is_recording, read_events
+from .rig import GridWarp, Rig, drop_hot_pixels, rig_from_config
 
 EVENT_IMAGES = "event_images.h5"  # the file name `evennicer events` writes
 
@@ -28,7 +30,8 @@ def _sum_raw(get: Callable[[int], np.ndarray], a: int, b: int, shape: tuple[int,
     return out
 
 
-def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str | None = None) -> Dataset:
+def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str | None = None, *,
+                  rig: EventCameraConfig | None = None, rgbd_every: int = 1) -> Dataset:
     """Give ``dataset`` an ``event_source(i) -> (2, h, w)`` for its frames and return it.
 
     ``path``: an ``event_images.h5``, a folder holding one (what ``evennicer events`` writes
@@ -51,7 +54,16 @@ def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str |
     (``Dataset.prepare_events``: undistortion, crop, area *mean* to the frame grid, so that a
     value stays a count per sensor pixel whatever ``camera.resize``); images that
     ``evennicer events`` simulated on the prepared frames (``frame_grid = "prepared"`` in the
-    file) are used as they are."""
+    file) are used as they are.
+
+    ``rig``: the event camera (``event_camera`` config section; None = the defaults, the
+    co-located camera above, bit for bit). A raw stream's hot pixels are dropped, its times
+    moved onto the frames' clock (+ ``time_offset``), and an offset camera's images warped onto
+    the frame grid (:class:`~evennicer.events.rig.GridWarp`) through the depth of the latest RGB-D
+    frame, ``(i // rgbd_every) * rgbd_every`` (``events.rgbd_every``: no hidden depth is read), or
+    a plane; ``dataset.event_coverage(i)`` then gives the frame pixels the event camera sees.
+    Stored event images (HDF5, PNGs) are on the frames' grid and clock already: a rig other than
+    the defaults is refused for them."""
     root = dataset.root
     default = path is None
     if path is None:
@@ -113,9 +125,17 @@ def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str |
         get_raw = imgs.__getitem__
         raw_source = "h5"
     else:
-        ev = _read_raw(path, raw_hw, topic)
+        rg = rig_from_config(rig or EventCameraConfig(), dataset.raw_camera)
+        sensor_hw = (int(rg.camera.height), int(rg.camera.width))
+        ev, n_hot = drop_hot_pixels(_read_raw(path, sensor_hw, topic, rg.colocated), rg)
         raw_source = "raw"
-        dataset.event_info = {"path": path, "kind": "raw", "t": ev.t}
+        dataset.event_info = {"path": path, "kind": "raw", "t": ev.t, "time_offset": rg.time_offset,
+                              "pixels": sensor_hw[0] * sensor_hw[1], "hot_pixels": n_hot}
+        warp = None if rg.colocated else _warp(dataset, rg, max(1, int(rgbd_every)))
+    if raw_source != "raw" and rig is not None and rig != EventCameraConfig():
+        raise ConfigError(f"{path}: event_camera: a rig applies to a raw event stream (events.h5, "
+                          "a bag, AEDAT4); stored event images are on the frames' grid and clock "
+                          "already (expected the event_camera defaults)")
 
     def prepare(c: np.ndarray) -> np.ndarray:
         if c.shape[-2:] != src_hw:
@@ -128,7 +148,11 @@ def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str |
         if i == 0:
             return np.zeros((2, *out_hw), np.int32)
         if raw_source == "raw":
-            c = integrate(ev.x, ev.y, ev.t, ev.p, ts[i - 1], ts[i], raw_hw[0], raw_hw[1], right=True)
+            off = rg.time_offset  # t_event = t_rgb - time_offset
+            c = integrate(ev.x, ev.y, ev.t, ev.p, ts[i - 1] - off, ts[i] - off, sensor_hw[0],
+                          sensor_hw[1], right=True)
+            if warp is not None:
+                return warp(i)(c)
         else:
             c = _sum_raw(get_raw, int(raw_ids[i - 1]), int(raw_ids[i]), src_hw)
         return prepare(c)
@@ -139,19 +163,43 @@ def attach_events(dataset: Dataset, path: str | Path | None = None, topic: str |
     return dataset
 
 
-def _read_raw(path: Path, raw_hw: tuple[int, int], topic: str | None):
-    """A raw event file or recording, checked against the frames' raw size. A recording states
-    its sensor size, which must be the frames' (events are integrated on the frames' grid)."""
+def _read_raw(path: Path, raw_hw: tuple[int, int], topic: str | None, colocated: bool = True):
+    """A raw event file or recording, checked against the event sensor's size ``raw_hw`` (the
+    frames' raw size for the co-located camera). A recording states its sensor size, which must
+    be that one."""
+    size, pixels = (("the frames are", "the frames'") if colocated
+                    else ("event_camera.width/height say", "event_camera's"))
+    hint = ("expected an event camera of the frames' size, or a rig calibration in event_camera"
+            if colocated else "expected the event camera's own size")
     if not is_recording(path):
         return read_events(path, height=raw_hw[0], width=raw_hw[1], topic=topic)
     ev = read_events(path, topic=topic)
     if ev.height is not None and ev.width is not None and (ev.height, ev.width) != raw_hw:
-        raise DataError(f"{path}: events from a {ev.width}x{ev.height} sensor, the frames are "
-                        f"{raw_hw[1]}x{raw_hw[0]} (expected an event camera of the frames' size)")
+        raise DataError(f"{path}: events from a {ev.width}x{ev.height} sensor, {size} "
+                        f"{raw_hw[1]}x{raw_hw[0]} ({hint})")
     if len(ev) and (int(ev.x.max()) >= raw_hw[1] or int(ev.y.max()) >= raw_hw[0]):
         raise DataError(f"{path}: events up to (x={int(ev.x.max())}, y={int(ev.y.max())}) lie outside "
-                        f"the frames' {raw_hw[1]}x{raw_hw[0]} pixels (the recording states no sensor size)")
+                        f"{pixels} {raw_hw[1]}x{raw_hw[0]} pixels (the recording states no sensor size)")
     return ev
+
+
+def _warp(dataset: Dataset, rig: Rig, tau: int):
+    """``i -> GridWarp`` of frame i (depth of frame (i // tau) * tau, or the plane), the last one
+    cached; sets ``dataset.event_coverage``."""
+    grid = dataset.camera
+    cache: dict[int, GridWarp] = {}
+
+    def warp(i: int) -> GridWarp:
+        key = -1 if rig.warp_depth == "plane" else (i // tau) * tau
+        if key not in cache:
+            depth = (np.full((grid.height, grid.width), rig.plane_depth) if key < 0
+                     else dataset.depth(key))
+            cache.clear()
+            cache[key] = GridWarp(grid, rig, depth)
+        return cache[key]
+
+    dataset.event_coverage = lambda i: warp(i).coverage
+    return warp
 
 
 def check_event_source(dataset: Dataset, sample: int = 8) -> list[str]:
@@ -167,8 +215,15 @@ def check_event_source(dataset: Dataset, sample: int = 8) -> list[str]:
     ts = np.asarray(dataset.timestamps, dtype=np.float64)
     raw = dataset.raw_camera
     need = max(1.0, 1e-4 * raw.height * raw.width)
+    notes = []
     if info["kind"] == "raw":
-        t = info["t"]
+        need = max(1.0, 1e-4 * info["pixels"])
+        off = float(info["time_offset"])
+        t = info["t"] + off if off else info["t"]  # on the frames' clock
+        if off:
+            notes.append(f"event clock: {off:+.6f} s (event_camera.time_offset)")
+        if info["hot_pixels"]:
+            notes.append(f"hot pixels: the events of {info['hot_pixels']} event-sensor pixels dropped")
         t0, t1 = float(ts[0]), float(ts[-1])
         e0, e1 = (float(t[0]), float(t[-1])) if len(t) else (np.nan, np.nan)
         span = t1 - t0
@@ -176,7 +231,8 @@ def check_event_source(dataset: Dataset, sample: int = 8) -> list[str]:
         if not cover >= 0.9:
             raise DataError(f"{path}: events span {e0:.6f}-{e1:.6f} s, the frames {t0:.6f}-{t1:.6f} s "
                             f"({max(cover, 0.0):.0%} covered); expected events over the frames' time "
-                            "span (the same clock, in seconds)")
+                            "span (the same clock, in seconds; event_camera.time_offset moves the "
+                            "event clock)")
         inside = int(np.searchsorted(t, t1, side="right") - np.searchsorted(t, t0, side="right"))
         per = inside / (n - 1)
         what = "events per frame interval"
@@ -188,7 +244,7 @@ def check_event_source(dataset: Dataset, sample: int = 8) -> list[str]:
         raise DataError(f"{path}: {per:.3g} {what}, expected at least {need:.3g} (far too few "
                         "events for these frames; the wrong recording, or a wrong contrast "
                         "threshold?)")
-    return [f"events checked: {path} ({per:.3g} {what})"]
+    return notes + [f"events checked: {path} ({per:.3g} {what})"]
 
 
 def _frame_ids(dataset) -> np.ndarray:
