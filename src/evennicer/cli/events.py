@@ -1,4 +1,6 @@
-"""``evennicer events DATASET``: simulate a sequence's events (ESIM) and store them beside it;
+"""``evennicer events DATASET``: simulate a sequence's events (ESIM) and store them beside it
+(``--set event_camera.*``: those of an offset event camera of its own lens and clock, as a raw
+stream with its calibration, ``DATASET/events_rig/{events.h5,rig.yaml}``);
 ``evennicer events RECORDING``: a recording's events (and frames) into a dataset folder.
 
 :func:`evennicer.events.simulate_dataset` and :func:`evennicer.events.recording.import_recording`
@@ -110,6 +112,7 @@ def main(args) -> int:
         args.dataset, cfg.simulator, out=args.out, mode=args.mode, upsample=args.upsample,
         source=args.source, num_frames=args.num_frames, esim_py=args.esim_py, grid=args.grid,
         run_config=cfg if args.config is not None else None, png=args.png, force=args.force,
-        progress=not (args.quiet or args.json), bag=args.bag, bag_storage=args.bag_storage)
+        progress=not (args.quiet or args.json), bag=args.bag, bag_storage=args.bag_storage,
+        rig=cfg.event_camera)
     emit(args, result.as_dict(), result.summary())
     return 0

@@ -15,6 +15,7 @@ them as its flags.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass
@@ -23,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, SimulatorConfig
+from ..config import Config, EventCameraConfig, SimulatorConfig
 from ..errors import DataError, RunError
 from .bags import BAG_STORAGES, ros_version
+from .eventset import Events
 
 BAG_EVENTS = "/dvs/events"
 BAG_RGB = "/camera/image_raw"
@@ -158,7 +160,7 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
                      num_frames: int | None = None, esim_py: bool = False, grid: str = "sensor",
                      run_config: Config | None = None, png: bool = False, force: bool = False,
                      progress: bool = True, bag: str | Path | None = None,
-                     bag_storage: str = "sqlite3") -> DatasetEvents:
+                     bag_storage: str = "sqlite3", rig: EventCameraConfig | None = None) -> DatasetEvents:
     """Simulate the events of the dataset folder ``dataset`` and write them to ``out``.
 
     simulator: the ESIM settings (``upsample`` replaces its ``upsample`` on a copy; the caller's
@@ -176,6 +178,16 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     (``sensor_msgs/CameraInfo``, :data:`BAG_CAMERA_INFO`, with the first frame), the poses
     (``geometry_msgs/PoseStamped``, :data:`BAG_POSE`: a synthetic scene's, or the run grid's
     ground truth) and depth (32FC1 m on :data:`BAG_DEPTH`, run grid only).
+
+    rig: the event camera (the ``event_camera`` config section). The defaults, or only its
+    read-side keys (hot pixels, warp), are the co-located camera above. Otherwise (a synthetic
+    scene, stream mode) the event camera itself is simulated: its views rendered at
+    c2w_rgb(t) @ T_rgb_event through its lens (each sub-pixel ray undistorted), ESIM on them, the
+    event times put on its own clock (t_rgb - time_offset), written to ``out`` (default
+    ``DATASET/events_rig``) as ``events.h5`` (its sensor's size) and ``rig.yaml`` (its calibration
+    as an ``event_camera`` section: ``--set event_camera.calib=out/rig.yaml`` reads it back) with
+    ``preview.png``; no ``event_images.h5`` (they would be on another grid than the frames). A
+    ``bag`` then holds these events and the RGB camera's frames.
 
     Every output file is written atomically (an exception, SIGTERM turned into SystemExit
     included, leaves none of them half-written)."""
@@ -207,11 +219,14 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     root = Path(dataset)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder is missing")
-    out = Path(out) if out else root / "events"
+    want_rig = _simulates_rig(root, rig, mode=mode, source=source, grid=grid, png=png)
+    rg = None  # the Rig, once the scene's camera is known
+    out = Path(out) if out else root / ("events_rig" if want_rig else "events")
     check_output_path(out, folder=True)
     if png:
         check_output_path(out / "png", folder=True)
-    names = ["event_images.h5", "preview.png"] + (["events.h5"] if mode == "stream" else [])
+    names = (["event_images.h5", "preview.png"] + (["events.h5"] if mode == "stream" else [])
+             if not want_rig else ["events.h5", "rig.yaml", "preview.png"])
     existing = [n for n in names if (out / n).exists()] + (["png/"] if png and (out / "png").exists()
                                                             else [])
     if existing and not force:
@@ -235,6 +250,9 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
             scene = None
     elif source == "scene":
         raise DataError(f"{root}: --source scene needs a synthetic scene (meta.json)")
+    if want_rig and scene is None:
+        raise DataError(f"{root}: event_camera: cannot rebuild the synthetic scene to render the "
+                        "event camera's views")
 
     if scene is not None:
         from ..data.replica import read_meta
@@ -243,7 +261,19 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
         ts = np.asarray(scene.timestamps, dtype=np.float64)[:num_frames]
         cam = scene.camera
         h, w = cam.height, cam.width
-        it = iter_scene_events(scene, cam, ts, sim, mode, supersample=int(meta.get("supersample", 2)))
+        k = int(meta.get("supersample", 2))
+        if want_rig:
+            from .rig import rig_from_config
+
+            rg = rig_from_config(rig, cam)
+            if rg.time_offset > ts[0]:  # events come after the first frame, t > ts[0]
+                raise DataError(f"event_camera.time_offset={rg.time_offset:g}: the event camera's "
+                                f"clock (t_rgb - time_offset) would start at {ts[0] - rg.time_offset:g} s; "
+                                f"expected times >= 0 (the frames start at {ts[0]:g} s: give an "
+                                f"offset <= {ts[0]:g} s)")
+            it = _rig_events(scene, rg, ts, sim, k)
+        else:
+            it = iter_scene_events(scene, cam, ts, sim, mode, supersample=k)
         kind, source = "synthetic", "scene"
         rgb_files = frame_list(root)[0] if (root / "results").is_dir() else []
         bag_cam = cam
@@ -314,8 +344,13 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     if png and png_dir.is_dir():  # force: no stale files from a longer earlier run
         for old in png_dir.glob("*frame*.png"):
             old.unlink()
-    with EventImageWriter(out / "event_images.h5", ts, h, w, attrs=attrs) as imgs:
-        stream = EventStreamWriter(out / "events.h5", h, w, attrs=attrs) if mode == "stream" else None
+    eh, ew = (h, w) if rg is None else (rg.camera.height, rg.camera.width)  # the event sensor
+    if rg is not None:
+        attrs.update(event_camera=f"offset event camera {ew}x{eh}, calibration in rig.yaml")
+    with contextlib.ExitStack() as stack:
+        imgs = (stack.enter_context(EventImageWriter(out / "event_images.h5", ts, h, w, attrs=attrs))
+                if rg is None else None)
+        stream = EventStreamWriter(out / "events.h5", eh, ew, attrs=attrs) if mode == "stream" else None
         bagw = None
         try:
             if bag is not None:
@@ -323,7 +358,8 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
 
                 bagw = BagWriter(bag, storage=bag_storage, force=force)
             for r in tqdm(it, total=n, desc=f"events {root.name}", unit="frame", disable=not progress):
-                imgs.write(r.index, r.counts)
+                if imgs is not None:
+                    imgs.write(r.index, r.counts)
                 total_samples += r.samples
                 if stream is not None and r.events is not None:
                     stream.append(r.events)
@@ -336,11 +372,14 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
                 if png and r.index > 0:
                     write_event_png(png_dir / event_png_name(root.name, r.index - 1), r.counts)
                 if bagw is not None:
-                    _bag_frame(bagw, r.index, float(ts[r.index]), r.events, h, w, bag_frame, bag_cam)
-            imgs.f.attrs["samples"] = total_samples
+                    _bag_frame(bagw, r.index, float(ts[r.index]), r.events, eh, ew, bag_frame, bag_cam)
+            if imgs is not None:
+                imgs.f.attrs["samples"] = total_samples
             if stream is not None:
                 stream.f.attrs["samples"] = total_samples
                 stream.close()
+            if rg is not None:
+                write_rig_yaml(out / "rig.yaml", rg, root)
             if bagw is not None:
                 bagw.close()
         except BaseException:
@@ -352,7 +391,61 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     write_preview(prev_counts, prev_labels, out / "preview.png")
     secs = time.perf_counter() - t_start
     files_out = [str(out / nm) for nm in names] + ([str(bag)] if bag is not None else [])
-    return DatasetEvents(dataset=str(root), kind=kind, source=source, mode=mode, frames=n, height=h,
-                         width=w, events=total_events, samples=total_samples,
+    return DatasetEvents(dataset=str(root), kind=kind, source=source, mode=mode, frames=n, height=eh,
+                         width=ew, events=total_events, samples=total_samples,
                          sampling=attrs["sampling"], seconds=secs, out=str(out),
                          files=files_out + ([str(png_dir)] if png else []))
+
+
+def _simulates_rig(root: Path, rig: EventCameraConfig | None, *, mode: str, source: str, grid: str,
+                   png: bool) -> bool:
+    """Whether ``rig`` is an event camera to simulate: False for None or the co-located camera
+    (its calibration keys at their defaults; read-side keys such as hot pixels do not count).
+    An offset camera needs a synthetic scene to render and stream mode; else a one-line error."""
+    d = EventCameraConfig()
+    if rig is None or dataclasses.replace(rig, calib=d.calib, hot_pixels=d.hot_pixels,
+                                          hot_pixel_factor=d.hot_pixel_factor,
+                                          warp_depth=d.warp_depth, plane_depth=d.plane_depth) == d:
+        return False
+    if not (root / "meta.json").is_file() or source == "frames":
+        raise DataError(f"{root}: event_camera: simulating an event camera other than the RGB "
+                        "camera needs a synthetic scene to render its views (meta.json, --source "
+                        "auto or scene)")
+    for flag, bad in (("--mode pairs", mode != "stream"), ("--png", png), ("--grid run", grid != "sensor")):
+        if bad:
+            raise DataError(f"{flag}: not with an offset event camera (event_camera keys): it "
+                            "writes a raw stream, events.h5, and its calibration")
+    return True
+
+
+def _rig_events(scene: Any, rig: Any, ts: np.ndarray, sim: SimulatorConfig, supersample: int):
+    """ESIM on the rig's event camera (:func:`simulate_dataset`, ``rig``): its views at
+    c2w_rgb(t) @ T_rgb_event through its lens; event times on its clock, t_rgb - time_offset."""
+    from .rpg_export import distorted_ray_directions, render_distorted
+    from .sequences import iter_scene_events
+
+    cam = rig.camera
+    dirs = distorted_ray_directions(cam, supersample, rig.model)
+
+    def view(t: float) -> np.ndarray:
+        return render_distorted(scene, rig.event_pose(scene.pose_at(t)), cam, supersample, dirs)
+
+    off = rig.time_offset
+    for r in iter_scene_events(scene, cam, ts, sim, "stream", supersample=supersample, view=view):
+        ev = r.events
+        if off and ev is not None and len(ev):
+            r.events = Events(ev.x, ev.y, ev.t - off, ev.p, ev.height, ev.width)
+        yield r
+
+
+def write_rig_yaml(path: Path, rig: Any, dataset: Path) -> None:
+    """The rig's calibration as an ``event_camera`` config section, atomically."""
+    import yaml
+
+    from ..runs import atomic_write_text
+
+    head = (f"# the event camera of events.h5 beside this file, simulated from {dataset} by "
+            "`evennicer events`;\n# read it back with --set event_camera.calib=<this file> "
+            "(conventions: config/schema.py EventCameraConfig)\n")
+    atomic_write_text(path, head + yaml.safe_dump({"event_camera": rig.calibration()},
+                                                  sort_keys=False, default_flow_style=None))

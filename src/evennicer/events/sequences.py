@@ -99,7 +99,8 @@ def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.nda
 
 
 def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: SimulatorConfig,
-                      mode: str = "stream", supersample: int = 1) -> Iterator[IntervalResult]:
+                      mode: str = "stream", supersample: int = 1,
+                      view: Callable[[float], np.ndarray] | None = None) -> Iterator[IntervalResult]:
     """Events of a synthetic scene (``Scene.render(c2w, camera, supersample=k) -> (rgb, depth)``,
     ``Scene.pose_at(t) -> (4, 4)``), rendered at the frame times and at sub-frame times.
 
@@ -108,16 +109,21 @@ def iter_scene_events(scene: Any, camera: Any, timestamps: np.ndarray, cfg: Simu
     ends exceeds ``cfg.max_log_step * min(C)``, up to ``cfg.max_samples`` samples per interval
     (rounded down to a power of two). A quantile below 1 is needed in practice: at an occlusion
     edge the rendered intensity jumps, so its |dL| never shrinks however fine the sampling; those
-    pixels get their events at linearly interpolated times. Pairs mode renders only the frames."""
+    pixels get their events at linearly interpolated times. Pairs mode renders only the frames.
+    ``view(t) -> rgb (H, W, 3)``: the image at time t instead of ``scene.render`` at
+    ``scene.pose_at(t)`` (an offset, distorted event camera: ``simulate_dataset`` with a rig)."""
     ts = np.asarray(timestamps, dtype=np.float64)
 
+    def rgb_at(t: float) -> np.ndarray:
+        if view is not None:
+            return view(float(t))
+        return scene.render(scene.pose_at(float(t)), camera, supersample=supersample)[0]
+
     def render_L(t: float) -> np.ndarray:
-        rgb, _ = scene.render(scene.pose_at(float(t)), camera, supersample=supersample)
-        return log_intensity(rgb, cfg.log_eps)
+        return log_intensity(rgb_at(t), cfg.log_eps)
 
     if mode == "pairs":
-        yield from iter_frames_events(lambda i: scene.render(scene.pose_at(float(ts[i])), camera,
-                                                             supersample=supersample)[0], ts, cfg, "pairs")
+        yield from iter_frames_events(lambda i: rgb_at(float(ts[i])), ts, cfg, "pairs")
         return
     thr = cfg.max_log_step * min(cfg.c_pos, cfg.c_neg)
     max_depth = int(np.floor(np.log2(max(1, cfg.max_samples))))
