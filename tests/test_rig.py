@@ -287,7 +287,7 @@ def test_offset_camera_simulated_and_read_back_agrees_with_the_colocated_one(tmp
     sim = ["--set", "simulator.c_pos=0.05", "--set", "simulator.c_neg=0.05"]
     simulate_dataset(scene, SimulatorConfig(c_pos=0.05, c_neg=0.05), upsample=8, progress=False)
     sets = b.rig_overrides(64, 48, synth.default_camera(64, 48).fx)
-    args = ["events", str(scene), "--upsample", "8", "--json", *sim]
+    args = ["events", str(scene), "--upsample", "8", "--json", "--bag", str(tmp_path / "rig.bag"), *sim]
     for s in sets:
         args += ["--set", s]
     assert main(args) == 0
@@ -316,9 +316,12 @@ def test_offset_camera_simulated_and_read_back_agrees_with_the_colocated_one(tmp
              "event_camera.distortion=[]"]
     _, c_naive = b.agreement(truth, b.read_variant(scene, out / "events.h5", naive)[0], masks)
     assert c_naive < 0.3
-    # the run's check of the stream logs the clock offset
+    # the run's check of the stream logs the clock offset; the bag holds the same stream
     ds_lines = check_event_source(attach_events(_synthetic(scene), out / "events.h5", rig=ec))
-    assert any("event clock" in s for s in ds_lines)
+    assert "event clock: -0.010000 s (event_camera.time_offset)" in ds_lines
+    via_bag = attach_events(_synthetic(scene), tmp_path / "rig.bag", rig=ec, rgbd_every=5)
+    for i in (1, 7, 14):
+        np.testing.assert_array_equal(via_bag.event_source(i), cal[i - 1])
 
 
 def _synthetic(scene):
