@@ -146,9 +146,6 @@ class TrackingConfig:
 @dataclass
 class MappingConfig:
     every_frame: int = opt(5, lo=1, doc="map every N-th frame (RGB-D frames only)")
-    sync: str = opt("strict", choices=("strict", "loose"),
-                    doc="strict: track, then map, in turn; loose: map on a worker thread while "
-                        "the next frames are tracked against the map before it (slam/system.py)")
     iters: int = opt(60, lo=0, doc="iterations per mapping call")
     iters_first: int = opt(1500, lo=0, doc="iterations on the first frame")
     pixels: int = opt(1000, lo=1, doc="rays sampled per iteration")

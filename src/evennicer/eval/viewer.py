@@ -585,7 +585,7 @@ class LiveViewer:
                     events=frame.events, stats=stats, loss=float(slam.last_loss))
         n = len(s.frame_ids)
         if self.maps and n % slam.cfg.output.ckpt_every == 0:
-            rgb, depth, mesh = map_views(slam.tracking_model, slam.cfg, slam.camera, s.est[-1], s.est)
+            rgb, depth, mesh = map_views(slam.model, slam.cfg, slam.camera, s.est[-1], s.est)
             r.log_render(rgb, depth)
             r.log_mesh(mesh)
 

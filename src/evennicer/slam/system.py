@@ -9,14 +9,7 @@ For every processed frame t (in order)::
     ...
     final colour refinement (mapping.color_refine) around the last mapped frame, RGB-D only
 
-This is exactly the original's ``strict`` synchronisation without processes
-(``mapping.sync: strict``). With ``mapping.sync: loose`` the mapping of frame k runs on a worker
-thread while the frames after it are tracked against a copy of the map as it was before (the
-original's ``loose`` mode, made deterministic): the copy, the mapped pose of k and its keyframe
-are taken at the next mapping frame (or a checkpoint, or the end), so tracking lags the map by
-one mapping call. Each thread gets half of torch's threads: on 2 cores, tracking and mapping
-run side by side instead of one after the other on two threads that scale poorly (the small
-tensors of a 200-ray tracking iteration ran 1.13x faster on 2 threads than on 1).
+This is exactly the original's ``strict`` synchronisation without processes.
 
 τ schedule (``events.rgbd_every`` = τ, one key; 1 = plain NICE-SLAM): the dataset is wrapped in
 :class:`evennicer.data.SparseRGBD`, so RGB-D exists only on frames t % τ == 0. Mapping frames are
@@ -53,7 +46,6 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -313,22 +305,11 @@ class SLAM:
         self.model = make_model(cfg, self.bound, device)
         if cfg.decoders.geometry == "online":
             init_online_geometry(self.model)
-        self.loose = cfg.mapping.sync == "loose"
-        # the map the tracker (and the extra terms) read: the live one, or in loose mode a copy
-        # taken when a mapping call is collected
-        self.tracking_model = self.model
-        if self.loose:
-            from .model import SceneModel
-
-            self.tracking_model = SceneModel.from_state_dict(self.model.state_dict(), cfg.grid,
-                                                             cfg.decoders, device)
-        self._pool: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None
         self.tracker = Tracker(cfg.tracking, cfg.rendering, self.camera, device, cfg.seed)
         self.mapper = Mapper(cfg.mapping, cfg.decoders, cfg.rendering, self.camera, device, cfg.seed)
         self.lost = LostDetector(cfg.tracking)
         factory = extra_terms_factory or build_extra_terms
-        self.terms = factory(cfg, self.tracking_model, self.ds, device)
+        self.terms = factory(cfg, self.model, self.ds, device)
         self.schedule = frame_schedule(len(self.ds), cfg)
         self.state = RunState()
         self.last_loss = float("nan")
@@ -354,7 +335,6 @@ class SLAM:
     def load_state_dict(self, ck: dict) -> None:
         self.model.load_state_dict(ck["model"])  # a grown model's grids keep their saved shapes
         self.bound = self.model.bound.detach().cpu().double().numpy()
-        self._refresh_tracking_model()
         run = dict(ck["run"])
         run["keyframes"] = [Keyframe(**k) for k in ck["keyframes"]]
         if run.get("ref") is not None:
@@ -368,7 +348,6 @@ class SLAM:
                 t.load_state_dict(st)
 
     def checkpoint(self) -> None:
-        self.collect_mapping()  # a checkpoint holds no mapping call in flight
         self.recorder.checkpoint(self.state_dict, self.state.frame_ids, self.state.records)
 
     def resume(self, ck: dict, path: Path) -> None:
@@ -439,7 +418,7 @@ class SLAM:
             for term in self.terms:
                 term.begin_frame(frame, init, ref, rgbd, iters)
                 best_pose = term.best_pose or best_pose
-            res = self.tracker.track(self.tracking_model, frame.rgb if rgbd else None,
+            res = self.tracker.track(self.model, frame.rgb if rgbd else None,
                                      frame.depth if rgbd else None, init, self.terms,
                                      iters=iters, lr=lr, trans_lr_factor=tf, best_pose=best_pose)
             record["track_s"] = time.perf_counter() - t_track
@@ -468,16 +447,13 @@ class SLAM:
                 return False
             c2w = res.c2w
         if is_mapping_frame(t, cfg, first):
-            if self.loose and not first:
-                self.collect_mapping()
-                if self._pool is None:
-                    self._pool = ThreadPoolExecutor(1, thread_name_prefix="mapper",
-                                                    initializer=torch.set_num_threads,
-                                                    initargs=(torch.get_num_threads(),))
-                self._pending = self._pool.submit(self._map, t, np.array(c2w), gt, False)
-            else:
-                c2w = self._apply_mapping(*self._map(t, c2w, gt, first))
-                self._refresh_tracking_model()
+            f = self.ds.rgbd(t)
+            if self.grows:
+                self.grow_bound(t, f.depth, c2w)
+            c2w = self.mapper.map_frame(self.model, f.rgb, f.depth, c2w, s.keyframes, first=first)
+            s.last_mapped = t
+            if keyframe_due(t, s.keyframes, cfg.mapping.keyframe_every):
+                s.keyframes.append(Keyframe(t, f.rgb, f.depth, np.array(c2w), gt))
         if rgbd:
             s.ref = (t, np.array(c2w))
             self._ref_img = (t, frame.rgb, frame.depth)
@@ -489,43 +465,6 @@ class SLAM:
         s.gt.append(None if gt is None else np.array(gt, dtype=np.float64))
         s.rgbd.append(bool(rgbd))
         return True
-
-    def _map(self, t: int, c2w: np.ndarray, gt: np.ndarray | None, first: bool) -> tuple:
-        """Map frame t (tracked at ``c2w``) into the live model; -> the arguments of
-        :meth:`_apply_mapping`. Runs on the worker thread in loose mode: it touches only the live
-        model, the mapper and the keyframe list, which nothing else uses until it is collected."""
-        f = self.ds.rgbd(t)
-        if self.grows:
-            self.grow_bound(t, f.depth, c2w)
-        c2w = self.mapper.map_frame(self.model, f.rgb, f.depth, c2w, self.state.keyframes, first=first)
-        return t, c2w, f, gt
-
-    def _apply_mapping(self, t: int, c2w: np.ndarray, f, gt: np.ndarray | None) -> np.ndarray:
-        """Record the mapping of frame t: its mapped pose ``c2w`` (4, 4) (returned), the last
-        mapped frame and, when due, a keyframe."""
-        s = self.state
-        s.last_mapped = t
-        if keyframe_due(t, s.keyframes, self.cfg.mapping.keyframe_every):
-            s.keyframes.append(Keyframe(t, f.rgb, f.depth, np.array(c2w), gt))
-        if t in s.frame_ids:  # loose mode: the frame was tracked and recorded before
-            s.est[s.frame_ids.index(t)] = np.array(c2w, dtype=np.float64)
-            if s.ref is not None and int(s.ref[0]) == t:
-                s.ref = (t, np.array(c2w))
-        return c2w
-
-    def collect_mapping(self) -> None:
-        """Loose mode: wait for the mapping call in flight (a worker's exception is raised
-        here), record it and give the tracker the map it made."""
-        if self._pending is None:
-            return
-        pending, self._pending = self._pending, None
-        self._apply_mapping(*pending.result())
-        self._refresh_tracking_model()
-
-    @torch.no_grad()
-    def _refresh_tracking_model(self) -> None:
-        if self.tracking_model is not self.model:
-            self.tracking_model.load_state_dict(self.model.state_dict())
 
     def grow_bound(self, t: int, depth: np.ndarray, c2w: np.ndarray) -> None:
         """Grow the grids to cover this frame's depth (at its estimated pose) with the margin."""
@@ -557,9 +496,6 @@ class SLAM:
         s = self.state
         t0 = time.perf_counter() - s.seconds
         bar = None
-        threads = torch.get_num_threads()
-        if self.loose:  # tracking here, mapping on the worker: half of the threads each
-            torch.set_num_threads(max(1, threads // 2))
         if progress:
             from tqdm import tqdm
 
@@ -582,16 +518,10 @@ class SLAM:
                 if n % cfg.output.ckpt_every == 0:
                     self.checkpoint()
                 if stop_after is not None and n >= stop_after and s.step < len(self.schedule):
-                    self.collect_mapping()
                     return {"status": "stopped", "frames_processed": n}
-            self.collect_mapping()
         finally:
             if bar is not None:
                 bar.close()
-            if self._pool is not None:
-                self._pool.shutdown(wait=True)
-                self._pool = None
-            torch.set_num_threads(threads)
         if s.status == "running":
             reason = self.stuck_reason()
             if reason is not None:

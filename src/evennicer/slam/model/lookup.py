@@ -92,7 +92,7 @@ def _weights(fx, fy, fz):
 # b: b, b+1 (x), b+W (y), b+H*W (z).
 
 
-@njit(fastmath=True, cache=True, nogil=True)
+@njit(fastmath=True, cache=True)
 def _fwd(g, dims, p, out, base, frac):
     """g (D*H*W, C) rows; p (N, 3); out (N, C); saves base (N,) and frac (N, 3)."""
     d, h, w = dims[0], dims[1], dims[2]
@@ -116,7 +116,7 @@ def _fwd(g, dims, p, out, base, frac):
                     + w4 * r4[k] + w5 * r5[k] + w6 * r6[k] + w7 * r7[k])
 
 
-@njit(fastmath=True, cache=True, nogil=True)
+@njit(fastmath=True, cache=True)
 def _fwd_jac(g, dims, p, out, base, frac, jac):
     """Forward plus the Jacobian jac (N, 3, C) of every output w.r.t. the normalised point, from
     the same 8 corner loads (so the point backward is a cheap contraction)."""
@@ -155,7 +155,7 @@ def _fwd_jac(g, dims, p, out, base, frac, jac):
             jy[k] = (az * (c10 - c00) + fz * (c11 - c01)) * gy
 
 
-@njit(fastmath=True, cache=True, nogil=True)
+@njit(fastmath=True, cache=True)
 def _contract_jac(go, jac, gp):
     """gp[n, a] = sum_k go[n, k] * jac[n, a, k]."""
     for n in range(go.shape[0]):
@@ -168,7 +168,7 @@ def _contract_jac(go, jac, gp):
             gp[n, a] = t
 
 
-@njit(fastmath=True, cache=True, nogil=True)
+@njit(fastmath=True, cache=True)
 def _bwd_grid(gg, dims, go, base, frac):
     """Scatter-add into gg (D*H*W, C) rows, points in order (deterministic)."""
     h, w = dims[1], dims[2]
