@@ -1,15 +1,16 @@
 """The stream simulator's tie rule (integer levels over each pixel's first value), checked against
-a slow reference written here."""
+a slow reference written here, and the per-pair esim_py mode reading JPEG frames as esim_py does."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
 from evennicer.config import SimulatorConfig
 from evennicer.events.esim import TOLERANCE, EventSimulator
 from evennicer.events.eventset import Events
-from evennicer.events.intensity import log_intensity
+from evennicer.events.intensity import esim_py_log_image, log_intensity
 
 GREY = log_intensity(np.arange(256, dtype=np.uint8).reshape(16, 16)).ravel()  # L of each grey value
 
@@ -195,3 +196,49 @@ def test_events_sorted_and_stable_on_equal_times():
     assert len(ev) == 40 * 10 * (2 + 2 + 3 + 1)
     key = np.lexsort((ev.y.astype(np.int64) * 50 + ev.x, ev.t))
     np.testing.assert_array_equal(key, np.arange(len(ev)))
+
+
+# --------------------------------------------------------------------------- esim_py's frame reading
+
+
+def test_pairs_esim_py_reads_jpeg_frames_as_grayscale_like_esim_py(tmp_path):
+    """esim_py decodes each file with cv2.IMREAD_GRAYSCALE: for a JPEG, libjpeg's own luma (the
+    Y channel), which differs from the gray of the decoded colour image where colours clip."""
+    from PIL import Image
+
+    from evennicer.events import simulate_dataset
+    from evennicer.events.event_images_h5 import EventImages
+    from evennicer.events.pairs import esim_py_pair
+
+    rng = np.random.default_rng(2)
+    res = tmp_path / "seq" / "results"
+    res.mkdir(parents=True)
+    h, w, n = 40, 56, 3
+    tex = rng.integers(0, 256, (h, w + 8, 3)).astype(np.uint8)  # saturated colour noise
+    files = []
+    for i in range(n):
+        f = res / f"frame{i:06d}.jpg"
+        cv2.imwrite(str(f), np.ascontiguousarray(tex[:, 3 * i:3 * i + w]), [cv2.IMWRITE_JPEG_QUALITY, 95])
+        cv2.imwrite(str(res / f"depth{i:06d}.png"), np.full((h, w), 6553, np.uint16))
+        files.append(f)
+    np.savetxt(tmp_path / "seq" / "traj.txt", np.tile(np.eye(4).ravel(), (n, 1)))
+
+    out = simulate_dataset(tmp_path / "seq", SimulatorConfig(), out=tmp_path / "ev", mode="pairs",
+                           esim_py=True, progress=False)
+    assert out.frames == n
+    imgs = EventImages(tmp_path / "ev" / "event_images.h5")
+    assert "decoded from the files" in imgs.attrs["sampling"]
+    gray = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+    for f, g in zip(files, gray):  # an independent decoder of the Y channel: PIL's draft mode 'L'
+        im = Image.open(f)
+        im.draft("L", im.size)
+        np.testing.assert_array_equal(np.asarray(im), g)
+    colour = [cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY) for f in files]
+    assert any(np.any(g != c) for g, c in zip(gray, colour))
+    differs = False
+    for i in range(1, n):
+        want = esim_py_pair(esim_py_log_image(gray[i - 1]), esim_py_log_image(gray[i])).counts()
+        np.testing.assert_array_equal(imgs[i], want)
+        old = esim_py_pair(esim_py_log_image(colour[i - 1]), esim_py_log_image(colour[i])).counts()
+        differs |= bool(np.any(old != want))
+    assert differs  # the gray of the decoded colour image would have given other counts

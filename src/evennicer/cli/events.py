@@ -28,8 +28,9 @@ def configure(p) -> None:
     p.add_argument("--num-frames", type=int, default=None, metavar="N",
                    help="only the first N frames (default: all)")
     p.add_argument("--esim-py", action="store_true",
-                   help="with --mode pairs on frame files: reproduce esim_py exactly (uint8 OpenCV "
-                        "gray, its shared-buffer refractory quirk) instead of the closed form")
+                   help="with --mode pairs on frame files: reproduce esim_py exactly (each file "
+                        "decoded as 8-bit gray by OpenCV as esim_py does, its shared-buffer "
+                        "refractory quirk) instead of the closed form")
     p.add_argument("--grid", choices=("sensor", "run"), default="sensor",
                    help="frame files: sensor = the files' own pixels (default); run = the frames "
                         "as a run with --config reads them (TUM association, undistortion, crop, "

@@ -23,6 +23,20 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def read_gray(path: str | Path) -> np.ndarray:
+    """-> (H, W) uint8: the file decoded as grayscale by OpenCV (``cv2.IMREAD_GRAYSCALE``), as
+    esim_py reads its frames. For a JPEG that is libjpeg's own luma (the Y channel of the file's
+    YCbCr data), for a colour PNG libpng's RGB -> gray; either differs from the gray of the
+    decoded colour image (``cvtColor`` of :func:`read_rgb`) by one grey level on some pixels."""
+    path = str(path)
+    if not os.path.isfile(path):
+        raise DataError(f"{path}: image file is missing")
+    img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise DataError(f"{path}: cannot decode image (expected a JPEG or PNG)")
+    return img
+
+
 def read_depth_png(path: str | Path, scale: float) -> np.ndarray:
     """16-bit depth PNG -> (H, W) float32 metres (value / scale)."""
     path = str(path)

@@ -165,11 +165,13 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     object is not changed). mode: ``stream`` (ESIM over the whole sequence) or ``pairs`` (the
     authors' per-pair counts, no raw events). source: ``auto`` re-renders a synthetic scene, else
     reads the frames; ``scene`` / ``frames`` force one. num_frames: only the first N frames.
-    esim_py: with ``pairs`` on frame files, esim_py exactly (uint8 OpenCV gray, its shared-buffer
-    refractory quirk). grid: frame files on the ``sensor``'s own pixels, or as a ``run`` with
-    ``run_config`` reads them (its camera and data sections: TUM association, undistortion, crop,
-    ``camera.resize``). png: also the authors' PNG event images. force: overwrite existing output
-    files. progress: a progress bar on stderr. bag: also write a ROS bag (``.bag``: ROS 1, else
+    esim_py: with ``pairs`` on frame files, esim_py exactly (each file decoded as 8-bit gray by
+    OpenCV as esim_py reads it, :func:`~evennicer.data.io.read_gray`; its shared-buffer refractory
+    quirk; with ``grid="run"``, the gray of the run's decoded colour frames instead). grid: frame
+    files on the ``sensor``'s own pixels, or as a ``run`` with ``run_config`` reads them (its
+    camera and data sections: TUM association, undistortion, crop, ``camera.resize``). png: also
+    the authors' PNG event images. force: overwrite existing output files. progress: a progress
+    bar on stderr. bag: also write a ROS bag (``.bag``: ROS 1, else
     a ROS 2 bag folder of ``bag_storage`` sqlite3 or mcap; stream mode only) with the events
     (``dvs_msgs/EventArray`` on :data:`BAG_EVENTS`, one or more messages per frame interval) and
     the frames (``sensor_msgs/Image`` rgb8 on :data:`BAG_RGB`), and where known the camera
@@ -181,7 +183,7 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
     included, leaves none of them half-written)."""
     from tqdm import tqdm
 
-    from ..data.io import read_rgb
+    from ..data.io import read_gray, read_rgb
     from ..runs import check_output_path
     from .event_images_h5 import EventImageWriter
     from .event_pngs import event_png_name, write_event_png
@@ -296,10 +298,19 @@ def simulate_dataset(dataset: str | Path, simulator: SimulatorConfig, *, out: st
         def bag_frame(i: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
             return frame(i), None, None
 
-        it = iter_frames_events(frame, ts, sim, mode, esim_py=esim_py)
+        def frame_gray(i: int) -> np.ndarray:  # esim_py decodes each file as 8-bit gray itself
+            img = read_gray(files[i])
+            if img.shape[:2] != (h, w):
+                raise DataError(f"{files[i]}: image is {img.shape[1]}x{img.shape[0]}, the first frame "
+                                f"is {w}x{h}")
+            return img
+
+        it = iter_frames_events(frame_gray if esim_py else frame, ts, sim, mode, esim_py=esim_py)
         source = "frames"
     n = len(ts)
     attrs = sampling_attrs(sim, mode, source, esim_py=esim_py)
+    if esim_py and grid == "run":
+        attrs["sampling"] += "; gray of the run's decoded colour frames, not the files' gray decode"
     attrs["dataset"] = str(root)
     if grid == "run" and scene is None:
         attrs["frame_grid"] = "prepared"  # attach_events uses these images as they are

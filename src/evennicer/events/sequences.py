@@ -39,8 +39,8 @@ class SimulationResult:
 def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str, esim_py: bool = False) -> dict[str, Any]:
     """Attributes that record how a sequence was simulated (stored in the HDF5 files)."""
     if mode == "pairs" and esim_py:
-        sampling = ("pairs: each consecutive frame pair on its own, esim_py exactly (uint8 gray, "
-                    "shared-buffer refractory quirk, dt = 1/120 s)")
+        sampling = ("pairs: each consecutive frame pair on its own, esim_py exactly (uint8 gray "
+                    "decoded from the files, shared-buffer refractory quirk, dt = 1/120 s)")
     elif mode == "pairs":
         sampling = "pairs: each consecutive frame pair on its own (authors' ESIM use), closed form"
     elif source == "scene":
@@ -60,12 +60,15 @@ def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str, esim_py: bool =
 def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.ndarray,
                        cfg: SimulatorConfig, mode: str = "stream", esim_py: bool = False
                        ) -> Iterator[IntervalResult]:
-    """Events of a real RGB sequence: ``frame_fn(i) -> (H, W, 3)`` RGB (uint8 or float).
+    """Events of a real RGB sequence: ``frame_fn(i) -> (H, W, 3)`` RGB (uint8 or float), or
+    (H, W) gray.
 
     Stream mode treats log intensity as linear in time between frames, which is the simulator's
     own model, so no sub-frames are needed (an up-sampling factor would give the same events).
-    ``esim_py=True`` (pairs mode, uint8 frames): esim_py exactly, i.e. uint8-rounded OpenCV gray
-    and :func:`esim_py_pair` with its buffer-sharing quirk, at dt = 1/120 s as the authors' script.
+    ``esim_py=True`` (pairs mode, uint8 frames): esim_py exactly, i.e. uint8 gray (give the file's
+    own gray decode, :func:`~evennicer.data.io.read_gray`, as esim_py reads it; an RGB frame is
+    converted with OpenCV's RGB2GRAY) and :func:`esim_py_pair` with its buffer-sharing quirk, at
+    dt = 1/120 s as the authors' script.
     Yields one :class:`IntervalResult` per frame (entry 0: zeros)."""
     ts = np.asarray(timestamps, dtype=np.float64)
     L_prev = None
