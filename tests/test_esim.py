@@ -198,6 +198,16 @@ def test_events_sorted_and_stable_on_equal_times():
     np.testing.assert_array_equal(key, np.arange(len(ev)))
 
 
+def test_log_intensity_of_uint8_gray_is_a_table_of_the_same_values():
+    g = np.random.default_rng(0).integers(0, 256, (37, 41), dtype=np.uint8)
+    want = np.log(g.astype(np.float32) * np.float32(1.0 / 255.0) + np.float32(1e-3))
+    got = log_intensity(g)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(log_intensity(g, 0.01),
+                                  np.log(g.astype(np.float32) * np.float32(1.0 / 255.0) + np.float32(0.01)))
+
+
 # --------------------------------------------------------------------------- esim_py's frame reading
 
 

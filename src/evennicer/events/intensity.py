@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .images import GRAY_WEIGHTS
@@ -17,6 +19,10 @@ def log_intensity(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     rgb: (..., 3) float in [0, 1] or uint8 (divided by 255 first). A (H, W) array is taken as
     gray already. Torch tensors are accepted (converted with ``.numpy()``)."""
     a = rgb.detach().cpu().numpy() if hasattr(rgb, "detach") else np.asarray(rgb)
+    if a.ndim == 2 and a.dtype == np.uint8:  # 8-bit gray: a table of the 256 values (cv2.LUT:
+        import cv2  # ~5x faster than numpy's fancy indexing, 2x faster than computing the log)
+
+        return cv2.LUT(np.ascontiguousarray(a), _gray_log_table(float(eps)))
     if a.ndim == 3 and a.shape[-1] == 3 and a.dtype in (np.uint8, np.float32, np.float64):
         import cv2  # one SIMD pass; float RGB2GRAY uses exactly 0.299, 0.587, 0.114
 
@@ -37,6 +43,15 @@ def log_intensity(rgb: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     else:
         raise ValueError(f"log_intensity: expected (..., 3) RGB or (H, W) gray, got shape {a.shape}")
     return np.log(gray + np.float32(eps)).astype(np.float32)
+
+
+@lru_cache(maxsize=16)
+def _gray_log_table(eps: float) -> np.ndarray:
+    """ln(g / 255 + eps) for g = 0..255, computed as log_intensity computes it for any array."""
+    g = np.arange(256, dtype=np.uint8).astype(np.float32) * np.float32(1.0 / 255.0)
+    table = np.log(g + np.float32(eps)).astype(np.float32)
+    table.flags.writeable = False
+    return table
 
 
 def esim_py_log_image(img: np.ndarray, eps: float = 1e-3, *, rgb: bool = False) -> np.ndarray:
