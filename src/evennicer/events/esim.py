@@ -14,17 +14,16 @@ Levels and ties. Each pixel keeps its *base*, the first sample (float64; less a 
 leak), and two integers, the positive and negative crossings so far (``n_up``, ``n_down``); the
 reference is never a running float sum. It sits at ``base + offset``, with
 ``offset = (n_up - n_down) * C`` when C+ == C- (so it depends on the net level alone and is
-exactly 0.0 at net level 0), else
-``n_up * C+ - n_down * C-``: one float64 product of an integer and C (two and a difference). With
-``d = L - base`` (float64), a rise reaches every level whose offset is ``<= d`` and a fall every
-level whose offset is ``>= d``: a sample exactly on a level reaches it, from either side (as
-esim.cpp's ``cross <= L``). So a pixel that comes back exactly to its first value (8-bit frames do
-it all the time) always lands on level 0 and fires that crossing; every tie is decided by the same
-comparison every time, and the crossings do not depend on the path taken to a level or on how a
-stretch of the sequence is cut into steps (event times agree to rounding): there is no summation
-order to matter. esim.cpp's float32 running sum instead settles such ties by its rounding (on
-8-bit frames it misses some returns to level 0). The per-pair mode, :mod:`evennicer.events.pairs`,
-reproduces esim.cpp's running sum on purpose.
+exactly 0.0 at net level 0), else ``n_up * C+ - n_down * C-``: one float64 product of an integer
+and C (two and a difference). With ``d = L - base`` (float64), a rise reaches every level whose
+offset is ``<= d`` and a fall every level whose offset is ``>= d``: a sample exactly on a level
+reaches it, from either side (as esim.cpp's ``cross <= L``). So a pixel that comes back exactly to
+its first value (8-bit frames do it all the time) always lands on level 0 and fires that
+crossing; every tie is decided by the same comparison every time, and the crossings do not depend
+on the path taken to a level or on how a stretch of the sequence is cut into steps (event times
+agree to rounding): there is no summation order to matter. esim.cpp's float32 running sum instead
+settles such ties by its rounding (on 8-bit frames it misses some returns to level 0). The
+per-pair mode, :mod:`evennicer.events.pairs`, reproduces esim.cpp's running sum on purpose.
 
 Extras, off by default (all seeded by ``SimulatorConfig.seed``): per-pixel threshold mismatch
 (``sigma_c``: C per pixel ~ N(C, sigma_c), clipped at 0.01 C, drawn once), shot noise (Poisson,
