@@ -90,7 +90,8 @@ def read_variant(scene: Path, events_h5: Path, sets: list[str], rgbd_every: int 
     ds = SyntheticDataset(CameraConfig(), DataConfig(dataset="synthetic", path=str(scene)))
     attach_events(ds, events_h5, rig=cfg.event_camera, rgbd_every=rgbd_every)
     n = len(ds)
-    masks = [ds.event_coverage(i) for i in range(1, n)] if ds.event_coverage is not None else None
+    masks = [ds.event_coverage(i) for i in range(1, n)]
+    masks = None if masks[0] is None else masks  # None: the co-located camera sees every pixel
     return [ds.event_source(i) for i in range(1, n)], masks
 
 

@@ -208,3 +208,107 @@ def test_log_intensity_target_inverts_the_analytic_model():
     got = el.log_intensity_target(el.log_gray_rgb(ref), e, 0.1)
     np.testing.assert_allclose(got.numpy(), el.log_gray_rgb(cur).numpy(), atol=1e-5)
 
+
+
+# ----------------------------------------------------------------------------- coverage
+
+
+class _CoveredFrames:
+    """A FrameSource of 6 flat frames (12 x 16) with events on every pixel and an event camera
+    that sees the left ``seen`` columns only (``event_coverage``; None = all)."""
+
+    def __init__(self, seen: int | None):
+        from evennicer.geometry import PinholeCamera
+
+        self.camera = PinholeCamera(12, 16, 10.0, 10.0, 7.5, 5.5)
+        self.cover = None
+        if seen is not None:
+            self.cover = np.zeros((12, 16), bool)
+            self.cover[:, :seen] = True
+
+    def __len__(self):
+        return 6
+
+    def __getitem__(self, i):
+        from evennicer.data import Frame
+
+        rgbd = i % 5 == 0
+        return Frame(i, i / 30, np.full((12, 16, 3), 0.5, np.float32) if rgbd else None,
+                     np.full((12, 16), 2.0, np.float32) if rgbd else None, np.eye(4), self.events(i))
+
+    def events(self, i):
+        return np.full((2, 12, 16), [[[1]], [[3]]], np.int32) * (i > 0)
+
+    def event_coverage(self, i):
+        return None if self.cover is None else self.cover.copy()
+
+    rgbd = ground_truth = __getitem__
+
+
+def _term(cls, ds, **keys):
+    """A ``cls`` (SparseEventTerm or a DenseEventTerm) on ``ds`` with the default preset and the
+    GT reference image (no map: nothing here renders before the loss)."""
+    from evennicer.events.generators import build_generator
+
+    cfg = load_config(None)
+    dense = issubclass(cls, el.DenseEventTerm)
+    s = preset("default", reference="gt", sparse_pixels=60, scale=0.5,
+               loss="dense" if dense else "sparse", **keys)
+    extra = (build_generator(cfg.events, torch.device("cpu")),) if dense else ()
+    return cls(s, None, ds.camera, cfg.rendering, *extra, ds, torch.device("cpu"), tau=5)
+
+
+def test_event_window_keeps_the_pixels_every_frame_of_it_covers():
+    w = el.EventWindow(5)
+    a, b = np.zeros((3, 4), bool), np.zeros((3, 4), bool)
+    a[:, :3], b[:, 1:] = True, True
+    w.add(1, np.ones((2, 3, 4), np.int32), a)
+    w.add(2, np.ones((2, 3, 4), np.int32), b)
+    np.testing.assert_array_equal(w.cover, a & b)
+    w.end_frame(5, np.zeros((3, 4, 3), np.float32))
+    assert w.cover is None and w.acc is None
+    w.add(6, np.ones((2, 3, 4), np.int32))  # a co-located camera: no mask
+    assert w.cover is None
+
+
+def test_sparse_rays_only_where_the_event_camera_sees():
+    """With an event camera that sees the left 6 of 16 columns, every ray of the sparse loss lies
+    there (events and the uniform half); without coverage they spread over the frame."""
+    for seen, inside in ((6, True), (None, False)):
+        ds = _CoveredFrames(seen)
+        term = _term(el.SparseEventTerm, ds)
+        term.begin_frame(ds[5], np.eye(4), rgbd=True)
+        u = term._su.numpy()
+        assert term.active and u.size == 60
+        assert bool((u < 6).all()) == inside
+        if seen is not None:  # the target mass counts the seen rays' events only: |3 - 1| each
+            assert term.target_mass == pytest.approx(2 * 5 * u.size)
+
+
+def test_dense_target_and_prediction_masked_where_the_event_camera_does_not_see():
+    class Flat(el.DenseEventTerm):  # the render replaced by a brighter flat image
+        def _render_low(self, c2w, depth, grad):
+            rgb = torch.full((self.h, self.w, 3), 0.7, requires_grad=grad)
+            return type("Out", (), {"rgb": rgb, "depth": torch.full((self.h, self.w), 2.0)})()
+
+    masses = {}
+    for seen in (8, None):
+        ds = _CoveredFrames(seen)
+        term = _term(Flat, ds)
+        term.begin_frame(ds[5], np.eye(4), rgbd=True)
+        assert term.active and tuple(term.target.shape) == (2, 6, 8)
+        if seen is not None:
+            assert float(term.target[..., 4:].abs().sum()) == 0 < float(term.target[..., :4].sum())
+            assert tuple(term.mask.shape) == (1, 6, 8) and float(term.mask.sum()) == 6 * 4
+        term.loss(torch.eye(4), 0)
+        masses[seen] = term.diagnostics()["event_mass_ratio"]
+    # masked on both sides, the ratio is the co-located one's (a flat render predicts alike)
+    assert masses[8] == pytest.approx(masses[None], rel=1e-5)
+
+
+def test_no_event_term_where_the_event_camera_sees_nothing():
+    ds = _CoveredFrames(0)
+    term = _term(el.SparseEventTerm, ds)
+    term.begin_frame(ds[5], np.eye(4), rgbd=True)
+    assert not term.active
+    assert float(term.loss(torch.eye(4), 0)) == 0.0

@@ -103,3 +103,19 @@ def test_full_pose_odometry_recovers_rotation_and_translation():
     assert _rot_err_deg(est, m) < 0.5 < _rot_err_deg(rot, m)
     assert np.linalg.norm(est[:3, 3] - m[:3, 3]) < 0.3 * np.linalg.norm(m[:3, 3])
 
+
+
+def test_odometry_ignores_what_a_narrower_event_camera_does_not_see():
+    """An event camera that sees the left 55 % of the frame only (its events are zero on the rest,
+    as an offset, narrower event camera's warped images are): read as "no events", the unseen part
+    pulls the rotation towards the reference pose (3.5 deg off here); with the coverage mask the
+    events it sees still give the rotation to < 0.3 deg (0.13)."""
+    ref_log, depth, ev, m = _scene([2.0, -3.0, 1.0], [0.0, 0.0, 0.0])
+    cover = np.zeros((CAM.height, CAM.width), bool)
+    cover[:, : int(0.55 * CAM.width)] = True
+    ev = ev * cover
+    est = {}
+    for name, cov in (("masked", cover), ("unmasked", None)):
+        lv = build_levels(CAM, ref_log, depth, ev, C, len(ITERS), torch.device("cpu"), coverage=cov)
+        est[name] = event_odometry(lv, np.eye(4), np.eye(4), C, ITERS, ROBUST, rotation_only=True)
+    assert _rot_err_deg(est["masked"], m) < 0.3 and _rot_err_deg(est["unmasked"], m) > 1.0

@@ -193,7 +193,7 @@ def test_default_rig_gives_todays_event_images_bit_for_bit(tmp_path):
             got = ds.event_source(i)
             assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
             assert base.event_source(i).tobytes() == want.tobytes()
-        assert ds.event_coverage is None and not ds.loads  # no depth read
+        assert ds.event_coverage(3) is None and not ds.loads  # no depth read
         wp = attach_events(DepthDataset(tmp_path, **kw), path, rig=EventCameraConfig(warp_depth="plane"))
         assert wp.event_source(3).tobytes() == base.event_source(3).tobytes()
 

@@ -61,8 +61,9 @@ class Dataset:
     #: what ``attach_events`` attached ({"path", "kind", ...}); None before
     event_info: dict | None = None
     #: ``i -> (H, W) bool``: the frame pixels an offset event camera sees (``attach_events``
-    #: with a rig; elsewhere the events carry no information); None = every pixel
-    event_coverage: Callable[[int], np.ndarray] | None = None
+    #: with a rig; elsewhere the events carry no information); None = every pixel. Read it
+    #: through :meth:`event_coverage`.
+    coverage_source: Callable[[int], np.ndarray] | None = None
 
     @property
     def default_events_path(self) -> Path | None:
@@ -183,6 +184,11 @@ class Dataset:
         without an event source."""
         return self.event_source(i) if self.event_source is not None else None
 
+    def event_coverage(self, i: int) -> np.ndarray | None:
+        """(H, W) bool: the pixels of frame ``i`` the event camera sees (``coverage_source``);
+        None = every pixel (the co-located camera, or no events)."""
+        return self.coverage_source(i) if self.coverage_source is not None else None
+
     def rgbd(self, i: int) -> Frame:
         return self[i]
 
@@ -196,7 +202,9 @@ class FrameSource(Protocol):
     ``frame[i]``: the frame as the schedule shows it (RGB-D possibly hidden); ``events(i)``: its
     events (2, H, W) or None, without reading its images; ``rgbd(i)``: an RGB-D frame (raises
     where the schedule hides it); ``ground_truth(i)``: the frame with its RGB-D even where the
-    schedule hides it (only the ``faithful`` event preset's GT-depth leak reads it)."""
+    schedule hides it (only the ``faithful`` event preset's GT-depth leak reads it);
+    ``event_coverage(i)``: the pixels (H, W) bool the event camera sees on frame i, or None for
+    all (an offset event camera's events carry no information elsewhere)."""
 
     camera: PinholeCamera
 
@@ -205,6 +213,8 @@ class FrameSource(Protocol):
     def __getitem__(self, i: int) -> Frame: ...
 
     def events(self, i: int) -> np.ndarray | None: ...
+
+    def event_coverage(self, i: int) -> np.ndarray | None: ...
 
     def rgbd(self, i: int) -> Frame: ...
 
@@ -254,6 +264,9 @@ class SparseRGBD:
 
     def events(self, i: int) -> np.ndarray | None:
         return self.dataset.events(i)
+
+    def event_coverage(self, i: int) -> np.ndarray | None:
+        return self.dataset.event_coverage(i)
 
     def ground_truth(self, i: int) -> Frame:
         """Frame ``i`` of the wrapped dataset, its RGB-D unhidden (strict or not)."""

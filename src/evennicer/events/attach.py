@@ -185,7 +185,7 @@ def _read_raw(path: Path, raw_hw: tuple[int, int], topic: str | None, colocated:
 
 def _warp(dataset: Dataset, rig: Rig, tau: int):
     """``i -> GridWarp`` of frame i (depth of frame (i // tau) * tau, or the plane), the last one
-    cached; sets ``dataset.event_coverage``."""
+    cached; sets ``dataset.coverage_source``."""
     grid = dataset.camera
     cache: dict[int, GridWarp] = {}
 
@@ -198,7 +198,7 @@ def _warp(dataset: Dataset, rig: Rig, tau: int):
             cache[key] = GridWarp(grid, rig, depth)
         return cache[key]
 
-    dataset.event_coverage = lambda i: warp(i).coverage
+    dataset.coverage_source = lambda i: warp(i).coverage
     return warp
 
 

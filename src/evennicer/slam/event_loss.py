@@ -64,6 +64,13 @@ rendered with ``render_rays`` at full resolution: the analytic event model inver
 L_target = ln(gray(I_ref) + eps) + C · (pos − neg), compared with ln(gray(Î_t) + eps):
 L = λ · Σ ((L_render − L_target) / C)² (in units of events²).
 
+An offset event camera
+----------------------
+Where it does not see the frame (``Dataset.event_coverage``), a zero count says nothing: the
+window keeps the pixels all its frames cover (``EventWindow.cover``), the sparse loss draws its rays
+only there, the dense loss zeroes target and prediction at render pixels less than half covered,
+and event odometry weights its residuals by the coverage. A co-located camera (None) is unchanged.
+
 Event mass
 ----------
 :meth:`EventTerm.diagnostics` reports, for the last loss evaluated, the ratio of predicted to
@@ -185,25 +192,30 @@ class EventWindow:
     """Running Σ E_k for the current window, as the original keeps it, in int32 (float32
     for resampled counts, see ``Dataset.prepare_events``).
 
-    ``add(t, events)`` before tracking frame t; ``end_frame(t, rgb)`` after it: on t % τ == 0
-    the reference becomes frame t and the sum is reset. While tracking t, ``acc`` holds
-    Σ_{k=t_GT+1..t} E_k and ``ref_index`` = t_GT.
+    ``add(t, events, coverage)`` before tracking frame t; ``end_frame(t, rgb)`` after it: on
+    t % τ == 0 the reference becomes frame t and the sum is reset. While tracking t, ``acc``
+    holds Σ_{k=t_GT+1..t} E_k, ``cover`` the pixels every E_k of the window covers (an offset
+    event camera's ``Dataset.event_coverage``; None = all) and ``ref_index`` = t_GT.
     """
 
     def __init__(self, tau: int):
         self.tau = int(tau)
         self.acc: np.ndarray | None = None
+        self.cover: np.ndarray | None = None  # (H, W) bool, or None = every pixel
         self.ref_index: int | None = None
         self.ref_rgb: np.ndarray | None = None
         self.ref_depth: np.ndarray | None = None  # kept by EventTerm (reference: render)
         self.ref_c2w: np.ndarray | None = None
         self.last: int | None = None
 
-    def add(self, t: int, events: np.ndarray | None) -> None:
+    def add(self, t: int, events: np.ndarray | None, coverage: np.ndarray | None = None) -> None:
         if events is not None:
             e = np.asarray(events)
             e = e.astype(np.int32 if np.issubdtype(e.dtype, np.integer) else np.float32)
             self.acc = e.copy() if self.acc is None else self.acc + e
+        if coverage is not None:
+            c = np.asarray(coverage, bool)
+            self.cover = c.copy() if self.cover is None else self.cover & c
         self.last = t
 
     def end_frame(self, t: int, rgb: np.ndarray | None) -> None:
@@ -211,6 +223,7 @@ class EventWindow:
             self.ref_index = t
             self.ref_rgb = rgb
             self.acc = None
+            self.cover = None
             self.last = t
 
 
@@ -314,6 +327,18 @@ def nearest_pixel_values(img: np.ndarray, camera: PinholeCamera, h: int, w: int)
     return np.asarray(img)[vi, ui]
 
 
+def coverage_mask(cover: np.ndarray | None, h: int, w: int, device: torch.device
+                  ) -> torch.Tensor | None:
+    """(1, h, w) float32 {0, 1}: the render pixels at least half of whose full-res pixels the
+    event camera sees (``cover`` (H, W) bool, ``EventWindow.cover``), or None (every pixel)."""
+    if cover is None:
+        return None
+    im = _images()
+    c = torch.as_tensor(np.asarray(cover, np.float32), device=device)[None]
+    frac = torch.as_tensor(im.area_mean(c, h, w)).to(device=device, dtype=torch.float32)
+    return (frac >= 0.5).to(torch.float32)
+
+
 # ------------------------------------------------------------------------ the tracker terms
 
 
@@ -408,10 +433,12 @@ class EventTerm(TrackerTerm):
         if self.window.last == t and self.window.ref_index == t_gt:
             pass
         elif self.window.last == t - 1 and self.window.ref_index == t_gt:
-            self.window.add(t, frame.events)
+            self.window.add(t, frame.events, self.dataset.event_coverage(t))
         else:  # first frame seen, or a resume: rebuild Σ E_k, k = t_GT+1..t, and I_ref
             self._rebuild(t, t_gt, frame, ref)
-        return self.window.acc is not None and self.window.ref_rgb is not None
+        cover = self.window.cover  # an offset event camera that sees none of the frame: no term
+        return (self.window.acc is not None and self.window.ref_rgb is not None
+                and (cover is None or bool(np.any(cover))))
 
     def initial_guess(self, frame, init_c2w: np.ndarray, ref=None) -> np.ndarray:
         """The pose (4, 4) tracking of frame t starts from: the last RGB-D frame's position and
@@ -431,7 +458,7 @@ class EventTerm(TrackerTerm):
 
         rgb = torch.as_tensor(np.asarray(w.ref_rgb, dtype=np.float32)).permute(2, 0, 1)[None]
         levels = eo.build_levels(self.camera, log_gray(rgb)[0, 0].numpy(), w.ref_depth, w.acc,
-                                 self.s.contrast, len(eo.ITERS), self.device)
+                                 self.s.contrast, len(eo.ITERS), self.device, coverage=w.cover)
         return eo.event_odometry(levels, w.ref_c2w, init_c2w, self.s.contrast, eo.ITERS,
                                  eo.ROBUST, rotation_only=self.s.odometry == "rotation")
 
@@ -485,8 +512,9 @@ class EventTerm(TrackerTerm):
         elif self.window.ref_index == t_gt:
             w.ref_c2w = self.window.ref_c2w
         for k in range(t_gt + 1, t):
-            w.add(k, self._events(k))
-        w.add(t, frame.events if frame.events is not None else self._events(t))
+            w.add(k, self._events(k), self.dataset.event_coverage(k))
+        w.add(t, frame.events if frame.events is not None else self._events(t),
+              self.dataset.event_coverage(t))
         self.window = w
 
     def _render_depth_source(self, frame, rgbd: bool) -> np.ndarray | str:
@@ -528,11 +556,15 @@ class DenseEventTerm(EventTerm):
         super().__init__(settings, model, camera, render_cfg, dataset, device, tau, seed=seed,
                          tracking_iters=tracking_iters)
         self.generator = generator
+        self.mask: torch.Tensor | None = None  # (1, h, w): the render pixels with events
 
     def _prepare(self, t: int, depth_src, ref) -> None:
         s = self.s
         acc = torch.as_tensor(self.window.acc, device=self.device)
         self.target = downsample_events(acc, self.h, self.w, s.downsample)
+        self.mask = coverage_mask(self.window.cover, self.h, self.w, self.device)
+        if self.mask is not None:  # render pixels the event camera does not see: no events
+            self.target = self.target * self.mask
         self.target_mass = float(self.target.sum())
         self.blurred = {k: blurred_target(self.target, k, s.sigma, s.quantize_target)
                         for k in set(s.kernel_sizes)}
@@ -575,6 +607,8 @@ class DenseEventTerm(EventTerm):
         out = self._render_low(c2w, self.depth_low, grad=True)
         cur = out.rgb.permute(2, 0, 1)[None]
         pred = self.generator(self.ref_low, cur)[0]
+        if self.mask is not None:
+            pred = pred * self.mask
         self._note_mass(float(pred.detach().sum()), self.target_mass)
         plan = kernel_plan(s, iteration, self.n_iters)
         sel_plan = selection_plan(s)
@@ -606,7 +640,10 @@ class SparseEventTerm(EventTerm):
         gen = np.random.default_rng(self.seed * 100003 + t)
         n = int(s.sparse_pixels)
         n_ev = int(round(n * SPARSE_EVENT_FRACTION))
-        ev_idx = np.flatnonzero(acc.sum(0).reshape(-1) > 0)
+        cover = self.window.cover
+        seen = None if cover is None else np.flatnonzero(np.asarray(cover).reshape(-1))
+        has_ev = acc.sum(0).reshape(-1) > 0
+        ev_idx = np.flatnonzero(has_ev if cover is None else has_ev & np.asarray(cover).reshape(-1))
         picks = []
         if n_ev > 0 and ev_idx.size > 0:
             # without replacement: a window with fewer event pixels than n_ev takes each once and
@@ -614,7 +651,10 @@ class SparseEventTerm(EventTerm):
             # remainders many times over, which moved the loss minimum off the true pose)
             picks.append(gen.choice(ev_idx, size=min(n_ev, ev_idx.size), replace=False))
         n_rest = n - sum(p.size for p in picks)
-        picks.append(gen.integers(0, H * W, size=n_rest))
+        if seen is None:
+            picks.append(gen.integers(0, H * W, size=n_rest))
+        elif seen.size:  # only pixels the event camera sees (none seen: the event rays alone)
+            picks.append(seen[gen.integers(0, seen.size, size=n_rest)])
         flat = np.concatenate(picks)
         vi, ui = np.divmod(flat, W)
         self._su = torch.as_tensor(ui, dtype=torch.float32, device=self.device)

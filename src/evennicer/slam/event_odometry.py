@@ -11,8 +11,9 @@ of q at a pose c2w of frame t is
 
     r(q) = (L_t(π(c2w⁻¹ · c2w_ref · D(q) K⁻¹ q̃)) − ln I_ref(q)) / C     (units of events),
 
-sampled bilinearly, weighted down to 0 where the point leaves the image (over one pixel) and 0
-behind the camera. This is
+sampled bilinearly, weighted down to 0 where the point leaves the image (over one pixel), 0
+behind the camera and, with an offset event camera, by the share of the event camera's coverage
+there (``Dataset.event_coverage``: where it sees nothing, "no events" says nothing). This is
 direct RGB-D odometry (photometric alignment of a frame with depth to the next) with the next
 frame's image rebuilt from events. It is solved by Levenberg-Marquardt (``slam.solver``) over
 6 DoF on an image pyramid (2x area means; coarse levels first, to widen the basin from a few
@@ -63,26 +64,31 @@ def halve_camera(cam: PinholeCamera) -> PinholeCamera:
 @dataclass
 class Level:
     """One pyramid level: camera, target L_t (h, w), reference points in the reference camera
-    frame (M, 3) and their log intensities (M,)."""
+    frame (M, 3) and their log intensities (M,); coverage (h, w) float in [0, 1], the share of
+    each pixel the event camera sees, or None (all)."""
 
     cam: PinholeCamera
     target: torch.Tensor
     points: torch.Tensor
     values: torch.Tensor
+    coverage: torch.Tensor | None = None
 
 
 def build_levels(cam: PinholeCamera, ref_log: np.ndarray, ref_depth: np.ndarray,
                  events: np.ndarray, contrast: float, n_levels: int, device: torch.device,
-                 min_grad: float = 0.0) -> list[Level]:
+                 min_grad: float = 0.0, coverage: np.ndarray | None = None) -> list[Level]:
     """Pyramid levels, finest first. ref_log (H, W) ln gray of the reference, ref_depth (H, W)
-    metres (0 = none), events (2, H, W) [neg, pos] summed since the reference. Reference pixels
-    whose log-intensity gradient (per pixel, at that level) is below ``min_grad`` carry no
-    information and are left out."""
+    metres (0 = none), events (2, H, W) [neg, pos] summed since the reference, coverage (H, W)
+    bool the pixels the event camera sees (None = all; 2x2 means on the coarser levels).
+    Reference pixels whose log-intensity gradient (per pixel, at that level) is below
+    ``min_grad`` carry no information and are left out."""
     lt = torch.as_tensor(ref_log, dtype=torch.float32, device=device)
     ev = torch.as_tensor(np.asarray(events), dtype=torch.float32, device=device)
     target = lt + contrast * (ev[1] - ev[0])
     depth = torch.as_tensor(np.asarray(ref_depth), dtype=torch.float32, device=device)
     valid = depth > 0
+    cover = (None if coverage is None
+             else torch.as_tensor(np.asarray(coverage), dtype=torch.float32, device=device))
     levels = []
     for i in range(n_levels):
         if i > 0:
@@ -90,20 +96,23 @@ def build_levels(cam: PinholeCamera, ref_log: np.ndarray, ref_depth: np.ndarray,
             lt, _ = halve(lt)
             target, _ = halve(target)
             depth, valid = halve(depth, valid)
+            if cover is not None:
+                cover, _ = halve(cover)
         gy, gx = torch.gradient(lt)
         keep = valid & (torch.sqrt(gx * gx + gy * gy) >= min_grad)
         v, u = torch.nonzero(keep, as_tuple=True)
         z = depth[v, u]
         pts = torch.stack([(u.float() - cam.cx) / cam.fx * z, (v.float() - cam.cy) / cam.fy * z, z],
                           -1)
-        levels.append(Level(cam, target, pts, lt[v, u]))
+        levels.append(Level(cam, target, pts, lt[v, u], cover))
     return levels
 
 
 def level_residuals(level: Level, ref_c2w: torch.Tensor, c2w: torch.Tensor, contrast: float
                     ) -> torch.Tensor:
     """(M,) residuals of the level's reference points at pose c2w (4, 4) of frame t
-    (0 beyond one pixel outside the image, and behind the camera)."""
+    (0 beyond one pixel outside the image and behind the camera; times the event camera's
+    coverage there, bilinear, with ``level.coverage``)."""
     rel = torch.linalg.inv(c2w) @ ref_c2w
     p = level.points @ rel[:3, :3].T + rel[:3, 3]
     z = p[:, 2]
@@ -121,6 +130,9 @@ def level_residuals(level: Level, ref_c2w: torch.Tensor, c2w: torch.Tensor, cont
     grid = torch.stack([(2 * u + 1) / w - 1, (2 * v + 1) / h - 1], -1)[None, None]
     s = F.grid_sample(level.target[None, None], grid, mode="bilinear", padding_mode="border",
                       align_corners=False)[0, 0, 0]
+    if level.coverage is not None:
+        wgt = wgt * F.grid_sample(level.coverage[None, None], grid, mode="bilinear",
+                                  padding_mode="border", align_corners=False)[0, 0, 0]
     return wgt * (s - level.values) / contrast
 
 
