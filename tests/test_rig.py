@@ -352,3 +352,36 @@ def test_offset_camera_simulation_errors_are_one_line(tmp_path):
     simulate_dataset(scene, SimulatorConfig(), upsample=2, progress=False,
                      rig=EventCameraConfig(hot_pixel_factor=10.0))
     assert (scene / "events" / "event_images.h5").is_file()
+
+
+# --------------------------------------------------------------------------- the shipped example
+
+
+def test_shipped_rig_example_sets_every_key_and_is_the_readmes(tmp_path):
+    """configs/rig/example.yaml (a DAVIS346 beside a D435) loads, sets every event_camera key
+    itself, is an offset camera that sees the whole frame grid at 2 m (its 68-degree lens is
+    wider than the colour camera's 55), and the README's YAML block is the same config."""
+    import dataclasses
+
+    import yaml
+
+    from evennicer.config.loader import BUNDLED
+    from evennicer.data.frame import Dataset as _D
+
+    cfg = load_config("rig/example")
+    own = yaml.safe_load((BUNDLED / "rig" / "example.yaml").read_text())
+    assert sorted(own["event_camera"]) == sorted(f.name for f in dataclasses.fields(EventCameraConfig))
+    ec = cfg.event_camera
+    assert (ec.width, ec.height, ec.time_offset, cfg.events.enabled) == (346, 260, -0.004, True)
+    c = cfg.camera
+    raw = PinholeCamera(c.height, c.width, c.fx, c.fy, c.cx, c.cy, tuple(c.distortion))
+    rig = rig_from_config(ec, raw)
+    assert not rig.colocated and rig.hot_pixel_factor == 20.0 and len(rig.hot_pixels) == 2
+    grid = _D(raw, c.crop_edge, c.resize).camera  # the frames as the run sees them, 320x240
+    warp = GridWarp(grid, rig, np.full((grid.height, grid.width), 2.0))
+    assert warp.coverage.mean() > 0.99
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    part = readme[readme.index("### Your own event camera + RGB-D rig"):]
+    block = part[part.index("```yaml\n") + 8:part.index("```\n", part.index("```yaml\n") + 8)]
+    (tmp_path / "mine.yaml").write_text("\n".join(line[3:] for line in block.splitlines()))
+    assert load_config(tmp_path / "mine.yaml") == cfg
