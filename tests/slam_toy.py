@@ -160,3 +160,16 @@ def pose_perturbations() -> list[tuple[str, np.ndarray]]:
             T[:3, :3] = Rotation.from_rotvec(rv).as_matrix()
             out.append((f"r{'xyz'[ax]}{sgn:+.0f}", T))
     return out
+
+
+def load_benchmark(name: str):
+    """The module of ``benchmarks/<name>.py`` (tests that reuse a benchmark's scene and measure,
+    defined once there)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -4,7 +4,6 @@ frames' grid, and simulated from a synthetic scene."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+import slam_toy
 from evennicer.config import EventCameraConfig, load_config
 from evennicer.data.frame import Dataset
 from evennicer.errors import ConfigError, DataError
@@ -261,13 +261,6 @@ def test_a_rig_is_refused_for_stored_event_images(tmp_path):
 # --------------------------------------------------------------------------- simulated rig, end to end
 
 
-def _bench():
-    """benchmarks/rig.py (the offset camera and the agreement measure are defined once, there)."""
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "rig.py"
-    spec = importlib.util.spec_from_file_location("bench_rig", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_offset_camera_simulated_and_read_back_agrees_with_the_colocated_one(tmp_path, capsys):
@@ -281,7 +274,7 @@ def test_offset_camera_simulated_and_read_back_agrees_with_the_colocated_one(tmp
     from evennicer.data import synth
     from evennicer.events import EventImages, simulate_dataset
 
-    b = _bench()
+    b = slam_toy.load_benchmark("rig")
     scene = synth.generate(synth.BARE, tmp_path / "scene", frames=15, width=64, height=48, progress=False,
                            supersample=2, speed=2.0)
     sim = ["--set", "simulator.c_pos=0.05", "--set", "simulator.c_neg=0.05"]

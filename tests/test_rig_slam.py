@@ -7,13 +7,13 @@ through ``benchmarks/rig_slam.py`` (where the variants are defined once)."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+
+import slam_toy
 
 #: a few iterations and samples (the tiny preset's sizes on the hand-held one)
 TINY = ("tracking.iters=3", "tracking.pixels=64", "tracking.ignore_edge_w=4", "tracking.ignore_edge_h=4",
@@ -31,12 +31,6 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
-def _bench():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "rig_slam.py"
-    spec = importlib.util.spec_from_file_location("bench_rig_slam", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_slam_from_an_offset_cameras_bag_and_a_wrong_calibration_shows(tmp_path):
@@ -44,7 +38,7 @@ def test_slam_from_an_offset_cameras_bag_and_a_wrong_calibration_shows(tmp_path)
     calibration came from rig.yaml. The event-only frames 1-4 take the pose event odometry gives
     against frame 0 (its GT pose; no map enters), so their rotation error is the stream's own:
     calibrated 0.3-0.5 deg, with the extrinsic and the clock offset ignored 3-5 deg (measured)."""
-    b = _bench()
+    b = slam_toy.load_benchmark("rig_slam")
     scene = b.make_streams(tmp_path, b.in_process_runner, "room0", 15, 64, 48, synth_args=(),
                            colocated=False)
     runs = {v: b.run_variant(tmp_path, scene, v, 0, b.in_process_runner, TINY)

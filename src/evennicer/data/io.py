@@ -12,15 +12,20 @@ from ..errors import DataError
 from ..geometry import pose_from_tum, pose_to_tum
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """-> (H, W, 3) uint8 RGB."""
+def _read_image(path: str | Path, flag: int) -> np.ndarray:
+    """``cv2.imread(path, flag)``; DataError (one line) when the file is missing or undecodable."""
     path = str(path)
     if not os.path.isfile(path):
         raise DataError(f"{path}: image file is missing")
-    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    img = cv2.imread(path, flag)
     if img is None:
         raise DataError(f"{path}: cannot decode image (expected a JPEG or PNG)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """-> (H, W, 3) uint8 RGB."""
+    return cv2.cvtColor(_read_image(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def read_gray(path: str | Path) -> np.ndarray:
@@ -28,13 +33,7 @@ def read_gray(path: str | Path) -> np.ndarray:
     esim_py reads its frames. For a JPEG that is libjpeg's own luma (the Y channel of the file's
     YCbCr data), for a colour PNG libpng's RGB -> gray; either differs from the gray of the
     decoded colour image (``cvtColor`` of :func:`read_rgb`) by one grey level on some pixels."""
-    path = str(path)
-    if not os.path.isfile(path):
-        raise DataError(f"{path}: image file is missing")
-    img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise DataError(f"{path}: cannot decode image (expected a JPEG or PNG)")
-    return img
+    return _read_image(path, cv2.IMREAD_GRAYSCALE)
 
 
 def read_depth_png(path: str | Path, scale: float) -> np.ndarray:
