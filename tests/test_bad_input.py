@@ -69,7 +69,8 @@ def assert_nothing_left(out: Path) -> None:
                                     ("events.scale=.nan", "events.scale"),
                                     ("tracking.w_color=.inf", "tracking.w_color"),
                                     ("tracking.lr=0", "tracking.lr"),
-                                    ("mapping.lr_color=-1", "mapping.lr_color")])
+                                    ("mapping.lr_color=-1", "mapping.lr_color"),
+                                    ("simulator.log_eps=0", "simulator.log_eps")])
 def test_non_finite_or_non_positive_config_values(capsys, scene, tmp_path, kv, key):
     out = tmp_path / "run"
     rc, _, err = cli(capsys, *run_args(scene, out, "--set", kv))

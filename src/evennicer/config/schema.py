@@ -180,7 +180,7 @@ class SimulatorConfig:
     c_pos: float = opt(0.1, lo=1e-6, doc="positive contrast threshold (log intensity)")
     c_neg: float = opt(0.1, lo=1e-6, doc="negative contrast threshold (log intensity)")
     refractory: float = opt(1e-4, lo=0.0, doc="s")
-    log_eps: float = opt(1e-3, lo=0.0, doc="log intensity = log(I + log_eps)")
+    log_eps: float = opt(1e-3, positive=True, doc="log intensity = log(I + log_eps); > 0 (black has no log)")
     sigma_c: float = opt(0.0, lo=0.0, doc="per-pixel threshold mismatch (std of C)")
     shot_noise_rate: float = opt(0.0, lo=0.0, doc="noise events per pixel per s")
     leak_rate: float = opt(0.0, lo=0.0, doc="leak events per pixel per s")
