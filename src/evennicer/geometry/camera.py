@@ -118,7 +118,6 @@ def warp_depth(cam: PinholeCamera, depth: np.ndarray, src_c2w: np.ndarray, c2w: 
     return out
 
 
-
 #: lens distortion models of :func:`distort_normalized`: radtan = plumb_bob (OpenCV / ROS, k1 k2
 #: p1 p2 [k3 [k4 k5 k6]]), equidistant (OpenCV fisheye / Kalibr, k1 k2 k3 k4)
 DISTORTION_MODELS = ("radtan", "plumb_bob", "equidistant")
