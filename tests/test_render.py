@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from evennicer.config.schema import DecodersConfig, GridConfig, RenderingConfig
 from evennicer.geometry import PinholeCamera, camera_rays, se3_exp
+from evennicer.slam import render
 from evennicer.slam.model import SceneModel, scene_bound
 from evennicer.slam.render import composite, ray_box_exit, render_image, render_rays, sample_depths
 
@@ -108,6 +109,37 @@ def test_out_of_box_points_are_empty():
     assert out.weights.abs().max().item() < 1e-6 and torch.isfinite(out.depth).all()
     raw, _ = m.query(torch.tensor([[1.5, 0.0, 0.0]]), "color")
     assert torch.sigmoid(10 * raw).item() == 0.0
+
+
+def test_ray_ends_where_it_leaves_the_bound():
+    """A ray from inside that meets nothing ends at the bound's far wall (all its weight on the
+    first sample past the exit); a ray from outside passes the space before the bound."""
+    m = _model().freeze()
+    with torch.no_grad():  # a map without surfaces: raw = -1 (alpha 5e-5) everywhere inside
+        for dec, bias in ((m.decoders.middle, -1.0), (m.decoders.fine, 0.0)):
+            dec.output_linear.weight.zero_()
+            dec.output_linear.bias.fill_(bias)
+    cfg = RenderingConfig(n_samples=32, n_surface=0)
+    o = torch.tensor([[0.0, 0.0, 0.0], [-3.0, 0.3, 0.0]])
+    d = torch.tensor([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    out = render_rays(m, o, d, None, cfg)
+    z, w = out.z, out.weights
+    first_past = [int((o[i, 0] + z[i] >= 1.0).nonzero()[0]) for i in range(2)]
+    for i in range(2):
+        assert w[i, first_past[i]] > 0.5 and w[i, first_past[i] + 1:].sum() < 1e-6
+        before = o[i, 0] + z[i] <= -1.0  # the outside ray's samples before it enters
+        assert w[i][before].sum() < 1e-6
+    assert torch.allclose(w.sum(-1), torch.ones(2), atol=1e-5)
+
+
+def test_past_exit_marks_samples_after_the_last_inside_one():
+    inside = torch.tensor([[True, True, False, False], [False, True, False, True],
+                           [False, False, False, False]])
+    past = render.past_exit(inside)
+    assert past.tolist() == [[False, False, True, True], [False, False, True, False],
+                             [False, False, False, False]]
+    raw = torch.zeros(3, 4)
+    assert torch.equal(render.backstop(raw, past), torch.where(past, 100.0, 0.0))
 
 
 def _pose(xi: torch.Tensor, base: torch.Tensor) -> torch.Tensor:

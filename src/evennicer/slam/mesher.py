@@ -84,7 +84,7 @@ def extract_mesh(model, bound: torch.Tensor | np.ndarray | Sequence, resolution_
         raise ValueError(f"extract_mesh: resolution must be > 0 m, got {resolution_m}")
     n = [max(2, int(np.floor((b[i, 1] - b[i, 0]) / resolution_m + 1e-9)) + 1) for i in range(3)]
     axes = [b[i, 0] + np.arange(n[i]) * resolution_m for i in range(3)]
-    # nudge the outer samples 0.1 mm inside (the model reports 100 = occupied outside the bound)
+    # nudge the outer samples 0.1 mm inside (the model reports OUTSIDE_RAW = empty outside the bound)
     axes = [np.clip(a, b[i, 0] + 1e-4, b[i, 1] - 1e-4) for i, a in enumerate(axes)]
     gx, gy, gz = np.meshgrid(*axes, indexing="ij")
     pts = np.stack([gx, gy, gz], -1).reshape(-1, 3)

@@ -15,10 +15,12 @@ from torch.utils.checkpoint import checkpoint
 
 from ..config.schema import RenderingConfig
 from ..geometry import PinholeCamera, camera_rays, scaled_size
+from .model.lookup import inside_bound
 
 NEAR_NO_DEPTH = 0.01  # m, near plane of rays without a depth
 EXIT_PAD = 0.01  # m added to the box exit distance (NICE-SLAM)
 ZERO_DEPTH_LO = 0.001  # m, surface samples of d = 0 rays span [0.001, max d]
+BACKSTOP_RAW = 100.0  # occupancy of the samples past a ray's exit from the bound (alpha 1)
 
 
 @dataclass
@@ -148,9 +150,10 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     n, s = z.shape
     pts = rays_o[:, None, :] + rays_d[:, None, :] * z[..., None]
     flat = pts.reshape(-1, 3)
+    past = past_exit(inside_bound(flat.detach(), model.bound).reshape(n, s))
     if prune <= 0 or not flat.requires_grad or stage == "coarse":
         raw, rgb = model.query(flat, stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
-        return composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+        return composite(backstop(raw.reshape(n, s), past), rgb.reshape(n, s, 3), z)
     if pruned is not None and pruned.raw0.shape[0] != n * s:
         raise ValueError(f"pruned: a pass of {pruned.raw0.shape[0]} samples, these rays have {n * s}")
     if pruned is None:
@@ -158,15 +161,32 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
             geo = "fine" if stage == "color" else stage
             raw0, _ = model.query(flat.detach(), geo, grids=grids, autocast_bf16=cfg.autocast_bf16,
                                   screen=cfg.prune_screen if geo == "fine" else None)
+            raw0 = backstop(raw0.reshape(n, s), past).reshape(-1)
             idx = prune_mask(raw0.reshape(n, s), prune).reshape(-1).nonzero().squeeze(1)
         pruned = Pruned(idx, raw0)
     idx = pruned.idx
     raw_k, rgb_k = model.query(flat[idx], stage, grids=grids, autocast_bf16=cfg.autocast_bf16)
-    raw = pruned.raw0.index_put((idx,), raw_k)
+    raw = backstop(pruned.raw0.index_put((idx,), raw_k).reshape(n, s), past)
     rgb = flat.new_zeros(n * s, 3).index_put((idx,), rgb_k)
-    out = composite(raw.reshape(n, s), rgb.reshape(n, s, 3), z)
+    out = composite(raw, rgb.reshape(n, s, 3), z)
     out.pruned = pruned
     return out
+
+
+def past_exit(inside: torch.Tensor) -> torch.Tensor:
+    """(N, S) bool: the samples outside the bound that come after an inside sample of their ray,
+    of ``inside`` (N, S) bool per sample (samples in ray order)."""
+    entered = torch.cummax(inside.to(torch.uint8), -1).values.bool()
+    return entered & ~inside
+
+
+def backstop(raw: torch.Tensor, past: torch.Tensor) -> torch.Tensor:
+    """raw (N, S) with the samples ``past`` (N, S) a ray's exit from the bound set opaque
+    (``BACKSTOP_RAW``): a ray that crossed the bound ends at its far wall. Space before a ray
+    enters the bound stays empty (the model's ``OUTSIDE_RAW``), so a camera outside the bound
+    sees through to it. Unmapped parts of the bound render a surface at the bound instead of
+    nothing (weight 0, black), as they did when all of the outside was solid (docs/design.md)."""
+    return torch.where(past, raw.new_full((), BACKSTOP_RAW), raw)
 
 
 def prune_mask(raw: torch.Tensor, eps: float) -> torch.Tensor:

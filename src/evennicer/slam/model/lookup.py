@@ -33,6 +33,13 @@ def normalise(points: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
     return 2.0 * (points - lo) / (hi - lo) - 1.0
 
 
+def inside_bound(points: torch.Tensor, bound: torch.Tensor) -> torch.Tensor:
+    """(...,) bool: points (..., 3) strictly inside ``bound`` (3, 2) on every axis."""
+    lo = bound[:, 0].to(points.dtype)
+    hi = bound[:, 1].to(points.dtype)
+    return ((points > lo) & (points < hi)).all(-1)
+
+
 def resolve_backend(backend: str, device: torch.device | str) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"lookup backend: expected one of {BACKENDS}, got {backend!r}")

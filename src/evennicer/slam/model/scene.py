@@ -17,7 +17,7 @@ from ...config.schema import DecodersConfig, GridConfig
 from ...errors import DataError
 from .decoders import NiceDecoders, load_nice_checkpoint, missing_nice_weights
 from .grids import FeatureGrids
-from .lookup import normalise, resolve_backend, trilinear
+from .lookup import inside_bound, normalise, resolve_backend, trilinear
 
 STAGES = ("coarse", "middle", "fine", "color")
 OUTSIDE_RAW = -100.0  # outside the bound is empty space (alpha 0), never a wall
@@ -92,9 +92,7 @@ class SceneModel(nn.Module):
 
     def inside(self, points: torch.Tensor) -> torch.Tensor:
         """(N,) bool: strictly inside the bound on every axis."""
-        lo = self.bound[:, 0].to(points.dtype)
-        hi = self.bound[:, 1].to(points.dtype)
-        return ((points > lo) & (points < hi)).all(-1)
+        return inside_bound(points, self.bound)
 
     # ------------------------------------------------------------------------------- querying
     def features(self, points: torch.Tensor, level: str,
