@@ -130,7 +130,8 @@ def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.
     autocast_bf16=, screen=)``, as ``SceneModel.query``).
 
     depth (N,) metres or None (no surface samples). The samples z are pose-independent (computed
-    from detached rays), so the pose gradient flows only through ``p = o + z d``.
+    from detached rays), so the pose gradient flows only through ``p = o + z d``. Samples past a
+    ray's exit from the bound are opaque (:func:`backstop`).
 
     ``prune`` > 0 (the tracker, map frozen): a gradient-free pass of the occupancy decoders first,
     then the full, differentiable query only at samples that can carry a gradient: transmittance
