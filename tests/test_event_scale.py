@@ -204,13 +204,20 @@ def test_predicted_and_target_event_mass_agree_at_the_true_poses(standin_world, 
 
 
 NOT_LOWEST = {
-    # measured on this fixture (loss at the perturbed pose / at the true pose); on a map fitted
-    # with the synthetic preset's 600 first iterations and 1000 rays instead, paper was below 1 at
-    # tx-1 0.589, tz-1 0.717, ry-1 0.749, rz-1 0.879, faithful at tz-1 0.983 and default at
-    # tx+1 0.989, tz+1 0.983, rz-1 0.976
-    "paper": "not lowest at s = 0.15 on the fitted map: tx+1 0.911, ty+1 0.862 (issue 23)",
-    "faithful": "not lowest at s = 0.15 on the fitted map: tz+1 0.996 (issue 23)",
+    # measured on this fixture: the loss at the perturbed pose / at the true pose, below 1
+    "paper": "not lowest at s = 0.15 on the fitted map: tx+1 0.881, ty+1 0.743, tz-1 0.932, "
+             "rz+1 0.939; with events.reference=render too (issue 23)",
+    "faithful": "not lowest at s = 0.15 on the fitted map: ty+1 0.995 (issue 23)",
 }
+
+
+def perturbation_ratios(cfg, model, ds: EventFrames) -> dict[str, float]:
+    """Frame 6's loss at each of 12 perturbations (±2 cm, ±1 degree) / at the true pose."""
+    term = built_term(cfg, model, ds)
+    assert term.active and term.window.ref_index == TAU
+    P = ds.poses[T_TEST]
+    l0 = value(term, P)
+    return {name: round(value(term, P @ T) / l0, 4) for name, T in slam_toy.pose_perturbations()}
 
 
 @pytest.mark.parametrize("mode", [
@@ -218,16 +225,20 @@ NOT_LOWEST = {
     if m in NOT_LOWEST else m for m in MODES])
 def test_event_loss_lowest_at_true_pose_on_a_fitted_map(fitted_world, mode):
     """Frame 6 (reference 5) on the fitted map: the loss at the true pose below the loss at
-    every one of 12 perturbations (±2 cm, ±1 degree). The paper and faithful losses are not
-    (:data:`NOT_LOWEST`, strict xfail): their reference is the GT image and the map's render
-    of it is blurred (16 cm colour grid), so at the true pose the predicted events are 8.6x
-    (paper) and 6.0x (faithful) the target mass, most of them the map's error."""
-    model, ds = fitted_world
-    term = built_term(preset_config(mode), model, ds)
-    assert term.active and term.window.ref_index == TAU
-    P = ds.poses[T_TEST]
-    l0 = value(term, P)
-    worse = {name: round(value(term, P @ T) / l0, 4) for name, T in slam_toy.pose_perturbations()}
+    every one of 12 perturbations. The paper and faithful losses are not (:data:`NOT_LOWEST`,
+    strict xfail): their reference is the GT image and the map's render of it is blurred (16 cm
+    colour grid), so at the true pose the predicted events are 6.8x (paper) and 6.3x (faithful)
+    the target mass, most of them the map's error."""
+    worse = perturbation_ratios(preset_config(mode), *fitted_world)
+    assert all(r > 1.0 for r in worse.values()), worse
+
+
+def test_faithful_loss_with_a_rendered_reference_is_lowest_at_true_pose(fitted_world):
+    """The faithful loss with the map's render at the reference pose as its reference
+    (``events.reference: render``, as in the default mode): the map's appearance error is in
+    both renders and cancels, the predicted mass falls to about 1.4x the target and the loss is
+    lowest at the true pose. What the faithful preset misses here is the reference image."""
+    worse = perturbation_ratios(preset_config("faithful", "events.reference=render"), *fitted_world)
     assert all(r > 1.0 for r in worse.values()), worse
 
 
