@@ -247,6 +247,40 @@ def test_leak_events_on_a_static_scene():
     assert per_px.min() >= 4 and per_px.max() <= 5
 
 
+def test_drifting_threshold_fires_what_the_drifted_c_predicts():
+    """A log ramp of 2 per second over 1 s in 1000 steps fires 20 events at C = 0.1. With
+    C(t) = 0.1 (1 + d t) it fires the integral of 2 / C(t): 40 ln 1.5 = 16.2 at d = 0.5 and
+    20 / 0.3 ln(1 / 0.7) = 23.8 at d = -0.3. The re-basing before each step keeps the reference
+    level: the ramp back down over the next second (C from 0.15 to 0.2) fires 40 ln(4 / 3) =
+    11.5 negative events."""
+    def ramp_events(drift, up_then_down=False):
+        sim = EventSimulator(SimulatorConfig(c_drift=drift, refractory=0.0), 1, 1)
+        sim.init(np.zeros((1, 1)), 0.0)
+        ts = np.linspace(0.0, 1.0, 1001)[1:]
+        evs = [sim.step(np.full((1, 1), 2.0 * t), t) for t in ts]
+        if up_then_down:
+            evs += [sim.step(np.full((1, 1), 2.0 * (2.0 - t)), t) for t in 1.0 + ts]
+        return np.concatenate([e.p for e in evs])
+
+    assert len(ramp_events(0.0)) == 20
+    assert abs(len(ramp_events(0.5)) - 40 * np.log(1.5)) <= 1
+    assert abs(len(ramp_events(-0.3)) - 20 / 0.3 * np.log(1 / 0.7)) <= 1
+    p = ramp_events(0.5, up_then_down=True)
+    n_up, n_down = int((p == 1).sum()), int((p == -1).sum())
+    assert abs(n_down - 40 * np.log(4 / 3)) <= 1
+    assert abs(n_up - 40 * np.log(1.5)) <= 1
+
+
+def test_drifting_threshold_is_refused_in_pairs_mode():
+    from evennicer.errors import DataError
+    from evennicer.events.sequences import iter_frames_events
+
+    frames = [np.full((2, 2, 3), v, np.float32) for v in (0.2, 0.5)]
+    with pytest.raises(DataError, match="c_drift"):
+        list(iter_frames_events(lambda i: frames[i], np.array([0.0, 0.1]),
+                                SimulatorConfig(c_drift=0.1), mode="pairs"))
+
+
 # --------------------------------------------------------------------------- sequences
 
 

@@ -182,6 +182,8 @@ class SimulatorConfig:
     refractory: float = opt(1e-4, lo=0.0, doc="s")
     log_eps: float = opt(1e-3, positive=True, doc="log intensity = log(I + log_eps); > 0 (black has no log)")
     sigma_c: float = opt(0.0, lo=0.0, doc="per-pixel threshold mismatch (std of C)")
+    c_drift: float = opt(0.0, doc="stream mode: thresholds drift, C(t) = C (1 + c_drift (t - t0)) "
+                                  "per second, held over each simulator step")
     shot_noise_rate: float = opt(0.0, lo=0.0, doc="noise events per pixel per s")
     leak_rate: float = opt(0.0, lo=0.0, doc="leak events per pixel per s")
     max_log_step: float = opt(0.5, lo=0.0, doc="adaptive sampling: max dL per sample, in units of C")

@@ -29,7 +29,10 @@ Extras, off by default (all seeded by ``SimulatorConfig.seed``): per-pixel thres
 (``sigma_c``: C per pixel ~ N(C, sigma_c), clipped at 0.01 C, drawn once), shot noise (Poisson,
 ``shot_noise_rate`` events per pixel per second, uniform time and polarity, reference untouched),
 leak (``leak_rate`` positive events per pixel per second: the reference drifts down at
-``leak_rate * C+`` per second, modelled exactly as a ramp added to L, with a random initial phase).
+``leak_rate * C+`` per second, modelled exactly as a ramp added to L, with a random initial phase),
+drifting thresholds (``c_drift``: both C scaled by ``1 + c_drift (t - t0)``, clipped at 0.01,
+held over each step; before a step the reference is re-based to its current level, so the counts
+restart at the new C and the level is kept; the leak ramp keeps the initial C).
 """
 
 from __future__ import annotations
@@ -272,8 +275,10 @@ class EventSimulator:
         else:
             self.c_pos = np.full(n, float(cfg.c_pos))
             self.c_neg = np.full(n, float(cfg.c_neg))
+        self._c_pos0, self._c_neg0 = self.c_pos.copy(), self.c_neg.copy()  # C at t0 (c_drift)
         # one C for every pixel and both polarities: the vectorized crossing count
-        self._c_sym = float(cfg.c_pos) if cfg.sigma_c <= 0 and cfg.c_pos == cfg.c_neg else 0.0
+        self._c_sym0 = float(cfg.c_pos) if cfg.sigma_c <= 0 and cfg.c_pos == cfg.c_neg else 0.0
+        self._c_sym = self._c_sym0
         self.base: np.ndarray | None = None  # float64 (n,): the first sample (less the leak phase)
         self.n_up = np.zeros(n, np.int64)  # positive / negative crossings so far (refractory or not)
         self.n_down = np.zeros(n, np.int64)
@@ -310,11 +315,23 @@ class EventSimulator:
     def _leak(self, L: np.ndarray, t: float) -> np.ndarray:
         if self.cfg.leak_rate <= 0:
             return L
-        return L.astype(np.float64) + self.cfg.leak_rate * self.c_pos * (t - self.t_init)
+        return L.astype(np.float64) + self.cfg.leak_rate * self._c_pos0 * (t - self.t_init)
+
+    def _drift(self, t: float) -> None:
+        """``c_drift``: re-base the reference at its current level and set C for a step from t."""
+        f = max(1.0 + self.cfg.c_drift * (t - self.t_init), 0.01)
+        self.base = self.ref
+        self.n_up[:] = 0
+        self.n_down[:] = 0
+        self.c_pos, self.c_neg = self._c_pos0 * f, self._c_neg0 * f
+        if self._c_sym:
+            self._c_sym = float(self.c_pos[0])
 
     def init(self, L0: np.ndarray, t0: float) -> None:
         """Set the per-pixel reference from the first sample; emits nothing."""
         a = self._flat(L0)
+        self.c_pos, self.c_neg = self._c_pos0.copy(), self._c_neg0.copy()
+        self._c_sym = self._c_sym0
         self.base = a.astype(np.float64)
         if self.cfg.leak_rate > 0:  # random leak phase so pixels do not leak in lockstep
             self.base -= self.rng.random(self.base.shape[0]) * self.c_pos
@@ -334,6 +351,8 @@ class EventSimulator:
         if not t1 > self.t_prev:
             raise DataError(f"simulator: sample times must increase, got {t1} after {self.t_prev}")
         b = self._flat(L1)
+        if self.cfg.c_drift != 0:
+            self._drift(self.t_prev)
         a_eff = self._leak(self.L_prev, self.t_prev)
         b_eff = self._leak(b, t1)
         if self._cnt is None:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..config import SimulatorConfig
+from ..errors import DataError
 from .esim import EventSimulator
 from .eventset import Events
 from .intensity import esim_py_log_image, log_intensity
@@ -53,7 +54,7 @@ def sampling_attrs(cfg: SimulatorConfig, mode: str, source: str, esim_py: bool =
             sampling += f"; upsample {cfg.upsample} has no effect here (the same linear model)"
     return {"mode": mode, "sampling": sampling, "source": source, "c_pos": cfg.c_pos,
             "c_neg": cfg.c_neg, "refractory": cfg.refractory, "log_eps": cfg.log_eps,
-            "sigma_c": cfg.sigma_c, "shot_noise_rate": cfg.shot_noise_rate,
+            "sigma_c": cfg.sigma_c, "c_drift": cfg.c_drift, "shot_noise_rate": cfg.shot_noise_rate,
             "leak_rate": cfg.leak_rate, "seed": cfg.seed}
 
 
@@ -71,6 +72,9 @@ def iter_frames_events(frame_fn: Callable[[int], np.ndarray], timestamps: np.nda
     dt = 1/120 s as the authors' script.
     Yields one :class:`IntervalResult` per frame (entry 0: zeros)."""
     ts = np.asarray(timestamps, dtype=np.float64)
+    if mode == "pairs" and cfg.c_drift != 0:
+        raise DataError("simulator.c_drift: a drifting threshold needs --mode stream (pairs mode "
+                        "takes each frame pair on its own, at the fixed C)")
     L_prev = None
     sim = None
     for i in range(len(ts)):
