@@ -210,7 +210,8 @@ class EventsConfig:
     unet_base: int = opt(16, lo=1, doc="U-Net base width (paper 64)")
     unet_heads: int = opt(2, choices=(1, 2), doc="2 = counts + 'event exists' head (UNet_2heads)")
     weight: float = opt(0.025, lo=0.0, doc="lambda")
-    scale: float = opt(0.15, lo=0.0, hi=1.0, doc="event render scale s")
+    scale: float = opt(0.15, lo=0.0, hi=1.0, doc="event render scale s of the dense loss (the sparse "
+                                                 "loss samples full-resolution pixels)")
     kernel_sizes: list[int] = opt([15, 9, 5], doc="odd Gaussian kernel sizes of the dense loss")
     kernel_weights: list[float] | None = opt(None, doc="one per kernel; null = all 1")
     kernel_schedule: str = opt("coarse_to_fine", choices=("sum", "coarse_to_fine"),
