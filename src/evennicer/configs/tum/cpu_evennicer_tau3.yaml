@@ -4,10 +4,10 @@
 # which writes DATA/events/event_images.h5 (read by default; or set data.events_path).
 # Every frame starts from event odometry against the last RGB-D frame (events.odometry: rotation,
 # slam/event_odometry.py; the position is held at that frame's): hand-held rotation changes by
-# degrees between frames, more than the map-based losses can recover from a constant-speed guess. Event-only frames keep that pose
-# (event_only_iters 0): the map-based event loss moved them off it and the run diverged
-# (docs/benchmarks.md, "Real data"). On RGB-D frames the event term's weight is a fifth of the
-# synthetic one, so that it does not swamp the depth term.
+# degrees between frames, more than the map-based losses can recover from a constant-speed guess.
+# Event-only frames keep that pose (event_only_iters 0): the map-based event loss moved them off
+# it and the run diverged (docs/design.md, event odometry). On RGB-D frames the event term's
+# weight is a fifth of the synthetic one, so that it does not swamp the depth term.
 inherit_from: cpu.yaml
 events:
   enabled: true
