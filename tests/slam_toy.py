@@ -3,6 +3,8 @@ in NumPy at 64x48. Independent of ``data.synth`` so the SLAM tests only depend o
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -109,6 +111,9 @@ class AnalyticScene(torch.nn.Module):
     @property
     def device(self) -> torch.device:
         return self.bound.device
+
+    def frozen(self):
+        return contextlib.nullcontext(self)  # no parameters to freeze
 
     def query(self, p, stage="color", grids=None, autocast_bf16=False, screen=None):
         # one level, no fine residual: the renderer's middle-occupancy screen changes nothing

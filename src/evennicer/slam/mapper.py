@@ -400,7 +400,7 @@ def set_trainable(model, trainable: list[torch.Tensor]) -> dict[int, bool]:
     """requires_grad on exactly ``trainable``; returns the previous flags."""
     ids = {id(p) for p in trainable}
     saved = {}
-    for p in model_all_params(model) + list(trainable):
+    for p in list(model.parameters()) + list(trainable):
         saved[id(p)] = (p, p.requires_grad)
         p.requires_grad_(id(p) in ids)
     return saved
@@ -410,13 +410,3 @@ def restore_trainable(model, saved: dict) -> None:
     for p, flag in saved.values():
         if p.is_leaf:
             p.requires_grad_(flag)
-
-
-def model_all_params(model) -> list[torch.Tensor]:
-    if hasattr(model, "parameters"):
-        return list(model.parameters())
-    seen = {}
-    for t in list(model_grids(model).values()) + [p for ps in model_decoder_params(model).values()
-                                                  for p in ps]:
-        seen[id(t)] = t
-    return list(seen.values())

@@ -7,7 +7,9 @@ of the rays: float32 in the pipeline (float64 only in gradient checks).
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -21,6 +23,25 @@ NEAR_NO_DEPTH = 0.01  # m, near plane of rays without a depth
 EXIT_PAD = 0.01  # m added to the box exit distance (NICE-SLAM)
 ZERO_DEPTH_LO = 0.001  # m, surface samples of d = 0 rays span [0.001, max d]
 BACKSTOP_RAW = 100.0  # occupancy of the samples past a ray's exit from the bound (alpha 1)
+
+
+class SceneField(Protocol):
+    """What the renderer and the tracker read of a scene: ``slam.model.SceneModel``, or the
+    tests' analytic stand-in. ``query(points (N, 3), stage, grids=, autocast_bf16=, screen=)`` ->
+    raw occupancy (N,), colour (N, 3); ``bound`` (3, 2); ``grids["middle"]`` gives the working
+    dtype; ``frozen()``: a context in which no parameter takes a gradient (the tracker's map)."""
+
+    bound: torch.Tensor
+    grids: dict
+
+    @property
+    def device(self) -> torch.device: ...
+
+    def query(self, points: torch.Tensor, stage: str = "color", grids: dict | None = None,
+              autocast_bf16: bool = False,
+              screen: float | None = None) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+    def frozen(self) -> AbstractContextManager: ...
 
 
 @dataclass
@@ -121,7 +142,7 @@ def composite(raw: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor) -> RenderOu
     return RenderOut(depth=depth, rgb=color, depth_var=var, weights=w, z=z, raw=raw)
 
 
-def render_rays(model, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.Tensor | None,
+def render_rays(model: SceneField, rays_o: torch.Tensor, rays_d: torch.Tensor, depth: torch.Tensor | None,
                 cfg: RenderingConfig, stage: str = "color", grids: dict | None = None,
                 depth_max: float | torch.Tensor | None = None,
                 generator: torch.Generator | None = None, prune: float = 0.0,
@@ -221,9 +242,10 @@ def _depth_at(depth: torch.Tensor, camera: PinholeCamera, u: np.ndarray, v: np.n
     return depth[iv, iu]
 
 
-def render_image(model, camera: PinholeCamera, c2w: torch.Tensor | np.ndarray, cfg: RenderingConfig,
-                 depth: torch.Tensor | np.ndarray | None = None, scale: float = 1.0, grad: bool = False,
-                 stage: str = "color", grids: dict | None = None, prune: float = 0.0) -> RenderOut:
+def render_image(model: SceneField, camera: PinholeCamera, c2w: torch.Tensor | np.ndarray,
+                 cfg: RenderingConfig, depth: torch.Tensor | np.ndarray | None = None,
+                 scale: float = 1.0, grad: bool = False, stage: str = "color",
+                 grids: dict | None = None, prune: float = 0.0) -> RenderOut:
     """Render a whole image at ``scale`` in chunks of ``cfg.ray_batch`` rays.
 
     c2w (4, 4) (differentiable when ``grad``); depth (H, W) or (h, w) metres or None.

@@ -54,7 +54,7 @@ import torch
 
 from ..config import Config
 from ..config.loader import dump_yaml
-from ..data import SparseRGBD
+from ..data import Dataset, SparseRGBD
 from ..errors import ConfigError, EvennicerError, RunError
 from ..geometry import const_speed_guess
 from ..runs import RunDir
@@ -155,15 +155,14 @@ def config_changes(old_yaml: str | None, new_yaml: str) -> list[str]:
             and not any(k == p or (p.endswith(".") and k.startswith(p)) for p in RESUME_MAY_CHANGE)]
 
 
-def dataset_fingerprint(ds) -> dict:
+def dataset_fingerprint(ds: Dataset) -> dict:
     """What identifies a dataset for --resume: its frame count, timestamps and poses (hashed)."""
     import hashlib
 
     ts = np.ascontiguousarray(np.asarray(ds.timestamps, dtype=np.float64))
     fp = {"frames": int(len(ts)), "timestamps": hashlib.sha1(ts.tobytes()).hexdigest()[:16]}
-    poses = getattr(ds, "poses", None)
-    if poses is not None:
-        arr = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).round(6))
+    if ds.poses is not None:
+        arr = np.ascontiguousarray(np.asarray(ds.poses, dtype=np.float64).round(6))
         fp["poses"] = hashlib.sha1(arr.tobytes()).hexdigest()[:16]
     return fp
 

@@ -37,6 +37,7 @@ import torch
 from ..config import RenderingConfig, TrackingConfig
 from ..geometry import PinholeCamera, c2w_to_tensor, camera_rays, tensor_to_c2w
 from .losses import tracking_loss
+from .render import SceneField, ray_box_exit, render_rays
 
 
 @dataclass
@@ -161,38 +162,12 @@ def sample_pixels(h: int, w: int, n: int, edge_h: int, edge_w: int, gen: torch.G
     return u, v
 
 
-def frozen(model):
-    """Context manager: every scene-model parameter has ``requires_grad`` False inside."""
+def frozen(model: SceneField | None):
+    """Context manager: every scene-model parameter has ``requires_grad`` False inside (``None``,
+    the tests' map-free terms: nothing to freeze)."""
     if model is None:
         return contextlib.nullcontext()
-    if hasattr(model, "frozen"):
-        return model.frozen()
-    return _Frozen(model)
-
-
-class _Frozen:
-    def __init__(self, model):
-        self.model = model
-        self.saved: list[tuple[torch.Tensor, bool]] = []
-
-    def __enter__(self):
-        for p in _model_params(self.model):
-            self.saved.append((p, p.requires_grad))
-            p.requires_grad_(False)
-        return self.model
-
-    def __exit__(self, *exc):
-        for p, flag in self.saved:
-            p.requires_grad_(flag)
-        return False
-
-
-def _model_params(model) -> list[torch.Tensor]:
-    if hasattr(model, "parameters"):
-        return list(model.parameters())
-    from .mapper import model_all_params
-
-    return model_all_params(model)
+    return model.frozen()
 
 
 COLOR_SIGMA = 0.1  # colour error (0-1 scale) that weighs like one depth standard deviation in LM
@@ -225,7 +200,6 @@ class Tracker:
 
     def rgbd_loss_fn(self, model, rgb: np.ndarray, depth: np.ndarray):
         """A closure ``f(c2w (4, 4)) -> LossOut`` on fresh random pixels of this frame."""
-        from .render import ray_box_exit, render_rays
 
         cfg = self.cfg
         dev = self.device
@@ -257,7 +231,6 @@ class Tracker:
         valid depth inside the bound at ``init_c2w``: the depth errors in units of the rendered
         depth's standard deviation at ``init_c2w`` (fixed: NICE-SLAM's normalisation, held still
         so the problem is least squares) and sqrt(w_color) x the colour errors / COLOR_SIGMA."""
-        from .render import ray_box_exit, render_rays
 
         cfg = self.cfg
         dev = self.device
