@@ -3,14 +3,17 @@
 # Sizes as synthetic/synthetic.yaml (16 + 8 samples, tracking 30 x 200 px, mapping every 5th frame
 # 30 x 1000 px, our pretrained decoders), frames at 320x240, first frame 300 iterations (600 kept a
 # user waiting minutes before the first frame). No grid.bound: it starts from frame 0's depth and
-# grows with the map. Depth beyond 4.5 m is dropped: Kinect v1 is specified to 4 m and its noise
-# grows with the square of the depth.
+# grows with the map. Depth beyond 3.5 m is dropped: the end of Kinect v1's practical range, and its
+# noise grows with the square of the depth; the colour grid is 4 cm, not NICE-SLAM's 8, so that the
+# floor's texture pins the pose along the floor (docs/design.md, "The TUM presets drop depth").
 inherit_from: fr1_rpy.yaml
 data:
   path: ../shared/data/tum_fr1_rpy_300
 camera:
   resize: [240, 320]
-  depth_max: 4.5
+  depth_max: 3.5
+grid:
+  color: 0.04
 decoders:
   geometry: pretrained
   fourier_scale: 5.0
