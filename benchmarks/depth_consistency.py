@@ -67,25 +67,25 @@ def main() -> None:
     depth = {k: ds[k].depth for k in sorted({k for p in pairs for k in p})}
     print(f"{args.data}: {n} frames at {ds.camera.width}x{ds.camera.height}, {len(pairs)} pairs")
 
-    def residuals(offset_s: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    def residuals(offset_s: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Per pair: frame i's depths (M,) and the residuals dz (M,) within OUTLIER."""
         poses = interpolate_poses(gt_t, gt_c2w, ts + offset_s)
-        zs, dzs, pair_id = [], [], []
-        for k, (i, j) in enumerate(pairs):
+        zs, dzs = [], []
+        for i, j in pairs:
             z, dz = pair_residuals(ds.camera, depth[i], depth[j], poses[i], poses[j])
             keep = np.abs(dz) < OUTLIER
             zs.append(z[keep])
             dzs.append(dz[keep])
-            pair_id.append(k)
-        return zs, dzs, pair_id
+        return zs, dzs
 
     best, best_med = 0.0, np.inf
     for off in args.offsets_ms:
-        _, dzs, _ = residuals(off / 1000.0)
+        _, dzs = residuals(off / 1000.0)
         med = float(np.median([np.median(np.abs(d)) for d in dzs if len(d)]))
         print(f"ground truth shifted by {off:+.0f} ms: median |dz| {100 * med:.2f} cm")
         if med < best_med:
             best, best_med = off, med
-    zs, dzs, _ = residuals(best / 1000.0)
+    zs, dzs = residuals(best / 1000.0)
     print(f"\nper band of depth, ground truth shifted by {best:+.0f} ms "
           "(median over pairs of the pair's median; pairs with >= 200 pixels in the band):")
     print("band [m]   pairs   |dz| [cm]   dz [cm]   |dz| / z^2 [cm/m^2]")
