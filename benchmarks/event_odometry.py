@@ -2,13 +2,15 @@
 
     python benchmarks/event_odometry.py offline --data ../shared/data/tum_fr1_rpy_300 \
         --events bench/real-tum/events/fr1_rpy_300/event_images.h5 [--mode rotation|pose]
-    python benchmarks/event_odometry.py runs RUN [RUN ...] [--prefix 50 100 150]
+    python benchmarks/event_odometry.py runs RUN [RUN ...] [--prefix 50 100 150] [--segments 35:60]
 
 ``offline``: every RGB-D window of τ frames (the preset's) against its reference frame at the
 ground-truth pose, each frame started from the constant-speed guess of the previous estimates
 in the window; prints the mean rotation / translation error of the guesses and of the
 odometry. ``runs``: for finished run directories, the ATE (SE(3)-aligned RMSE, Umeyama without
-scale) over the first n frames, and the mean frame-to-frame rotation error.
+scale) over the first n frames, and the mean frame-to-frame rotation error; with ``--segments
+A:B ...`` the RMSE over those frames of the whole-run alignment and its mean error split into
+horizontal and vertical (TUM's world z is up, the floor's normal).
 """
 
 from __future__ import annotations
@@ -66,13 +68,17 @@ def _tum(path: Path) -> np.ndarray:
     return out
 
 
-def _ate(p: np.ndarray, q: np.ndarray) -> float:
-    """SE(3)-aligned RMSE (cm) of positions p onto q, both (n, 3)."""
+def _align(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Positions p (n, 3) moved by the SE(3) Umeyama transform that best fits them onto q (n, 3)."""
     mp, mq = p.mean(0), q.mean(0)
     u, _, vt = np.linalg.svd((q - mq).T @ (p - mp))
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    aligned = (u @ d @ vt @ (p - mp).T).T + mq
-    return float(100 * np.sqrt(np.mean(np.sum((aligned - q) ** 2, 1))))
+    return (u @ d @ vt @ (p - mp).T).T + mq
+
+
+def _ate(p: np.ndarray, q: np.ndarray) -> float:
+    """SE(3)-aligned RMSE (cm) of positions p onto q, both (n, 3)."""
+    return float(100 * np.sqrt(np.mean(np.sum((_align(p, q) - q) ** 2, 1))))
 
 
 def runs(args) -> None:
@@ -84,6 +90,16 @@ def runs(args) -> None:
                 for i in range(1, n)]
         print(f"{run}: {n} frames; ATE [cm] over the first n frames {ates}; "
               f"frame-to-frame rotation error {np.mean(step):.2f} deg")
+        err = _align(est[:n, :3, 3], gt[:n, :3, 3]) - gt[:n, :3, 3]  # whole-run alignment
+        for seg in args.segments:
+            a, b = (int(x) for x in seg.split(":"))
+            e = err[a:min(b, n)]
+            if len(e) == 0:
+                continue
+            m = e.mean(0)
+            print(f"  frames {a}-{b}: RMSE {100 * np.sqrt(np.mean(np.sum(e ** 2, 1))):.1f} cm; mean "
+                  f"error {100 * np.linalg.norm(m[:2]):.1f} cm horizontal (world x, y), "
+                  f"{100 * abs(m[2]):.1f} cm vertical (z)")
 
 
 def main() -> None:
@@ -98,6 +114,8 @@ def main() -> None:
     r = sub.add_parser("runs")
     r.add_argument("run", nargs="+")
     r.add_argument("--prefix", type=int, nargs="+", default=[50, 100, 150, 300])
+    r.add_argument("--segments", nargs="*", default=[],
+                   help="frame ranges A:B: RMSE and mean error there, of the whole-run alignment")
     args = ap.parse_args()
     offline(args) if args.cmd == "offline" else runs(args)
 
