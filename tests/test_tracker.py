@@ -11,6 +11,7 @@ from evennicer.slam.tracker import (
     Tracker,
     TrackerTerm,
     TrackResult,
+    mean_pose,
     sample_pixels,
 )
 
@@ -54,7 +55,7 @@ def test_sample_pixels_respect_the_edge_margin():
     assert torch.equal(u, u2)  # seeded
 
 
-@pytest.mark.parametrize("mode", ["pre_step", "post_step"])
+@pytest.mark.parametrize("mode", ["pre_step", "post_step", "average"])
 def test_best_pose_selection_on_a_toy_loss(mode):
     cfg = cfg_for(f"tracking.best_pose={mode}", "tracking.const_speed=false")
     tr = Tracker(cfg.tracking, cfg.rendering, slam_toy.CAMERA, CPU)
@@ -71,6 +72,14 @@ def test_best_pose_selection_on_a_toy_loss(mode):
         k = int(np.argmin(ls))
         np.testing.assert_allclose(res.c2w[:3, 3], ts[k], atol=1e-7)
         assert res.loss == pytest.approx(ls[k], rel=1e-5)
+    elif mode == "average":
+        # 6 pre-step evaluations + 1 after the last step + 1 at the mean of the pre-step poses
+        # of iterations 3-5 and the final pose, which is the pose kept
+        assert len(ls) == 8
+        np.testing.assert_allclose(ts[7], ts[3:7].mean(0), atol=1e-7)
+        np.testing.assert_allclose(res.c2w[:3, 3], ts[7], atol=1e-7)
+        assert res.loss == pytest.approx(ls[7], rel=1e-5)
+        assert ls[7] < ls[3:7].max()
     else:
         # the original: loss of the pre-step tensor, tensor kept after its step (off-by-one)
         assert len(ls) == 6
@@ -78,6 +87,31 @@ def test_best_pose_selection_on_a_toy_loss(mode):
         assert k < 5, "the toy must make the post-step tensor differ from the best one"
         np.testing.assert_allclose(res.c2w[:3, 3], ts[k + 1], atol=1e-7)
         assert ls[k + 1] > ls[k]
+
+
+def test_mean_pose_of_poses_about_a_pose_is_that_pose():
+    """Rotations of +-a about two axes around R0 and translations +-d around t0 average to
+    (R0, t0), with any quaternion given as q or -q."""
+    from scipy.spatial.transform import Rotation
+
+    from evennicer.geometry.poses import c2w_to_tensor
+
+    R0 = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
+    t0 = np.array([0.5, -1.0, 2.0])
+    snaps = []
+    for k, (axis, sign) in enumerate([(0, 1), (0, -1), (2, 1), (2, -1)]):
+        d = np.zeros(3)
+        d[axis] = sign * 0.01
+        T = np.eye(4)
+        T[:3, :3] = (R0 * Rotation.from_rotvec(d)).as_matrix()
+        T[:3, 3] = t0 + d
+        v = c2w_to_tensor(torch.as_tensor(T, dtype=torch.float32))
+        snaps.append((v[:4] * (-1) ** k, v[4:]))
+    rot, trans = mean_pose(snaps)
+    assert rot.shape == (4,) and trans.shape == (3,)
+    R = PoseParam(np.eye(4), CPU).c2w(rot, trans).detach().numpy()
+    np.testing.assert_allclose(R[:3, :3], R0.as_matrix(), atol=1e-4)
+    np.testing.assert_allclose(R[:3, 3], t0, atol=1e-6)
 
 
 def test_translation_lr_factor_scales_only_the_translation():

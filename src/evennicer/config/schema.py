@@ -136,8 +136,9 @@ class TrackingConfig:
     w_color: float = opt(0.5, lo=0.0, doc="weight of the colour term")
     handle_dynamic: bool = opt(True, doc="drop rays whose depth residual exceeds 10x the median")
     const_speed: bool = opt(True, doc="start from the constant-speed guess (else from the previous pose)")
-    best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
-                         doc="post_step = the original's off-by-one")
+    best_pose: str = opt("pre_step", choices=("pre_step", "post_step", "average"),
+                         doc="the lowest-loss iterate (post_step = the original's off-by-one), "
+                             "or the mean of the second half's iterates (slam/tracker.py)")
     lost_depth_residual: float = opt(0.3, lo=0.0, doc="median |depth err| (m) that counts as lost")
     lost_patience: int = opt(3, lo=1, doc="consecutive bad RGB-D frames before a run is lost")
     lost_max_jump: float = opt(1.0, lo=0.0, doc="translation jump per frame (m) that counts as lost")
@@ -225,7 +226,7 @@ class EventsConfig:
     quantize_target: bool = opt(False, doc="round the blurred GT to uint8 (the original)")
     select_by: str = opt("total", choices=("event", "total"),
                          doc="best pose by the event loss (the original) or the total loss")
-    best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
+    best_pose: str = opt("pre_step", choices=("pre_step", "post_step", "average"),
                          doc="overrides tracking.best_pose when the event loss is on")
     reference: str = opt("render", choices=("gt", "render"),
                          doc="reference image: GT RGB of frame t_GT (the paper), or the "

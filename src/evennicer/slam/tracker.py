@@ -15,7 +15,11 @@ the GT depth are dropped; render with stage ``color`` and the GT depth; L = Σ |
 Best pose (``tracking.best_pose``, scored by the loss): ``pre_step`` evaluates each
 iteration's loss at the tensor *before* its step and keeps that tensor, plus one evaluation
 after the last step (no off-by-one); ``post_step`` reproduces the original: the loss is
-computed before the step but the tensor kept is the one after it.
+computed before the step but the tensor kept is the one after it. ``average`` keeps the mean of
+the pre-step tensors of the second half of the iterations and the final one
+(:func:`mean_pose`), evaluated once more (``pre_step``'s pick when that evaluation fails): every
+iteration draws new pixels, so on a few hundred rays the lowest loss marks the luckiest draw more
+than the best pose, and Adam's lr-sized steps leave the iterates scattered about the optimum.
 
 Extra terms (the EvenNICER event loss plugs in here)
 -----------------------------------------------------
@@ -149,6 +153,15 @@ class PoseParam:
             T = self.c2w(*snap).double().cpu().numpy()
         T[3] = (0.0, 0.0, 0.0, 1.0)
         return T
+
+
+def mean_pose(snaps: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean of pose snapshots (rotation (4,) quaternion, translation (3,)): (4,), (3,).
+    The quaternions are normalised and put on the last one's side (q and -q are one rotation)
+    before averaging, which is accurate for the nearby poses of one frame's iterations."""
+    q = torch.stack([r / r.norm() for r, _ in snaps])
+    q = q * torch.sign((q * q[-1]).sum(1, keepdim=True))
+    return q.mean(0), torch.stack([t for _, t in snaps]).mean(0)
 
 
 def sample_pixels(h: int, w: int, n: int, edge_h: int, edge_w: int, gen: torch.Generator
@@ -333,7 +346,8 @@ class Tracker:
         best = pose.snapshot()
         best_sel = float("inf")
         best_ev: _Eval | None = None
-        pre = best_pose == "pre_step"
+        pre = best_pose in ("pre_step", "average")
+        tail: list[tuple[torch.Tensor, torch.Tensor]] = []  # for "average"
         any_rays = False
         skipped: dict[str, int] = {}
 
@@ -345,6 +359,8 @@ class Tracker:
 
         for it in range(n_iters):
             opt.zero_grad(set_to_none=True)
+            if best_pose == "average" and it >= n_iters // 2:
+                tail.append(pose.snapshot())
             ev = self._evaluate(pose.c2w(), rgbd_f, terms, it)
             if ev is None:
                 continue
@@ -368,6 +384,12 @@ class Tracker:
                 any_rays = True
                 if not ev.non_finite() and float(ev.sel) < best_sel:
                     best, best_sel, best_ev = pose.snapshot(), float(ev.sel), ev.detached()
+        if tail and best_ev is not None:
+            mean = mean_pose([*tail, pose.snapshot()])
+            with torch.no_grad():
+                ev = self._evaluate(pose.c2w(*mean), rgbd_f, terms, n_iters)
+            if ev is not None and not ev.non_finite():
+                best, best_ev = mean, ev.detached()
         T = pose.matrix(best)
         notes = [f"{k} non-finite in {v} of {n_iters} iterations (steps skipped)"
                  for k, v in skipped.items()]

@@ -6,6 +6,9 @@
 # grows with the map. Depth beyond 3.5 m is dropped: the end of Kinect v1's practical range, and its
 # noise grows with the square of the depth; the colour grid is 4 cm, not NICE-SLAM's 8, so that the
 # floor's texture pins the pose along the floor (docs/design.md, "The TUM presets drop depth").
+# Each frame keeps the mean of its second half's iterates, not the lowest-loss one: 200 pixels
+# per iteration make the lowest loss a matter of the pixel draw (tracking.best_pose: average;
+# cpu_evennicer_tau3 keeps its events.best_pose, pre_step, which overrides it).
 inherit_from: fr1_rpy.yaml
 data:
   path: ../shared/data/tum_fr1_rpy_300
@@ -23,6 +26,7 @@ rendering:
 tracking:
   iters: 30
   pixels: 200
+  best_pose: average
 mapping:
   every_frame: 5
   iters: 30
