@@ -11,6 +11,14 @@ band of frame i's depth, the median |dz| over pairs (residuals above 0.3 m, occl
 out), first for a sweep of time offsets of the ground truth (the offset that fits best is the
 one the bands use). A structured-light sensor's depth noise grows with the square of the depth;
 the last column, |dz| / z^2, is flat where that holds.
+
+``--colour`` then times the colour images the same way: frame i's depth (ground truth at the best
+depth offset) gives 3D points, which are projected into the colour images of frames i and i + g
+(g = 1, 2) with the ground truth at ``t + offset + (v / H - 0.5) readout`` for image row v (a
+rolling shutter reading the rows top to bottom in ``readout``; 0 = a global shutter); it prints
+the mean |gray_i - gray_j| over the points for each offset and each readout. Last, exposure: at
+the best offset and readout, the gain a of each pair (least squares, gray_j = a gray_i) and the
+disagreement once it is divided out.
 """
 
 from __future__ import annotations
@@ -42,6 +50,81 @@ def pair_residuals(cam, d_i: np.ndarray, d_j: np.ndarray, c2w_i: np.ndarray, c2w
     return z_i[ok], z[ok] - dj[ok]
 
 
+def rolling_projection(cam, pts: np.ndarray, row_c2w: np.ndarray, iters: int = 3
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) into a rolling-shutter camera whose row v has the pose row_c2w[v]
+    ((H, 4, 4)): pixels (N, 2), by ``iters`` fixed-point steps on the row (from the middle
+    row's pose)."""
+    h = len(row_c2w)
+    v = np.full(len(pts), h // 2)
+    for _ in range(iters):
+        P = row_c2w[np.clip(v, 0, h - 1)]
+        pc = np.einsum("nji,nj->ni", P[:, :3, :3], pts - P[:, :3, 3])
+        z = np.where(pc[:, 2] > 1e-6, pc[:, 2], np.nan)
+        uv = np.stack([cam.fx * pc[:, 0] / z + cam.cx, cam.fy * pc[:, 1] / z + cam.cy], -1)
+        v = np.rint(np.nan_to_num(uv[:, 1], nan=h // 2)).astype(np.int64)
+    return uv
+
+
+def bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """img (H, W) at pixels uv (N, 2): (N,), NaN outside."""
+    h, w = img.shape
+    u, v = uv[:, 0], uv[:, 1]
+    out = np.full(len(uv), np.nan)
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+    u0, v0 = np.floor(u[ok]).astype(np.int64), np.floor(v[ok]).astype(np.int64)
+    a, b = u[ok] - u0, v[ok] - v0
+    out[ok] = (img[v0, u0] * (1 - a) * (1 - b) + img[v0, u0 + 1] * a * (1 - b)
+               + img[v0 + 1, u0] * (1 - a) * b + img[v0 + 1, u0 + 1] * a * b)
+    return out
+
+
+def colour_timing(ds, gt_t, gt_c2w, depth_offset: float, offsets_ms, readouts_ms, step: int
+                  ) -> None:
+    """Print the photometric disagreement of frame pairs for each colour offset and readout."""
+    from evennicer.geometry.camera import backproject
+    from evennicer.geometry.poses import interpolate_poses
+
+    ts = np.asarray(ds.timestamps, dtype=np.float64)
+    h = ds.camera.height
+    pairs = [(i, i + g) for i in range(0, len(ds), step) for g in (1, 2) if i + g < len(ds)]
+    frames = {k: ds[k] for k in sorted({k for p in pairs for k in p})}
+    gray = {k: f.rgb @ np.array([0.299, 0.587, 0.114]) for k, f in frames.items()}
+    pd = interpolate_poses(gt_t, gt_c2w, ts + depth_offset)
+    pts = {i: backproject(ds.camera, frames[i].depth, pd[i]) for i, _ in pairs}
+    rows = (np.arange(h) / h - 0.5)
+
+    def samples(i: int, j: int, off: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gray of frame i's depth points in frames i and j (both (M,), finite)."""
+        gi, gj = (bilinear(gray[k], rolling_projection(ds.camera, pts[i], interpolate_poses(
+            gt_t, gt_c2w, ts[k] + off / 1000 + rows * r / 1000))) for k in (i, j))
+        ok = np.isfinite(gi) & np.isfinite(gj)
+        return gi[ok], gj[ok]
+
+    print(f"\ncolour timing ({len(pairs)} pairs, depth at {1000 * depth_offset:+.0f} ms): "
+          "mean |gray_i - gray_j| over frame i's depth points")
+    best = (np.inf, 0.0, 0.0)
+    for off in offsets_ms:
+        line = []
+        for r in readouts_ms:
+            e = float(np.mean([np.mean(np.abs(a - b)) for a, b in
+                               (samples(i, j, off, r) for i, j in pairs)]))
+            best = min(best, (e, off, r))
+            line.append(f"readout {r:.0f} ms: {e:.4f}")
+        print(f"colour at {off:+.0f} ms   " + "   ".join(line))
+    _, off, r = best
+    gains, e = [], []
+    for i, j in pairs:
+        a, b = samples(i, j, off, r)
+        gains.append(float(a @ b / (a @ a)))
+        e.append(np.mean(np.abs(gains[-1] * a - b)))
+    dev = np.abs(np.array(gains) - 1)
+    print(f"exposure at {off:+.0f} ms, readout {r:.0f} ms: gain between the frames of a pair "
+          f"off 1 by {100 * np.median(dev):.1f} % (median), {100 * np.quantile(dev, 0.9):.1f} % "
+          f"(90th percentile), {100 * dev.max():.1f} % (most); with the gain divided out "
+          f"{np.mean(e):.4f} against {best[0]:.4f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("data", type=Path, help="a TUM RGB-D folder (rgb.txt, depth.txt, groundtruth.txt)")
@@ -50,6 +133,9 @@ def main() -> None:
     ap.add_argument("--step", type=int, default=4, help="first frames of the pairs: every step-th")
     ap.add_argument("--gaps", type=int, nargs="+", default=[2, 5])
     ap.add_argument("--offsets-ms", type=float, nargs="+", default=[-40, -30, -20, -10, 0, 10, 20])
+    ap.add_argument("--colour", action="store_true", help="also time the colour images")
+    ap.add_argument("--colour-offsets-ms", type=float, nargs="+", default=[-12, -8, -4, 0, 4])
+    ap.add_argument("--readouts-ms", type=float, nargs="+", default=[0, 15, 30, 45])
     args = ap.parse_args()
 
     from evennicer.config import load_config
@@ -98,6 +184,9 @@ def main() -> None:
         mid = 0.5 * (lo + hi)
         print(f"{lo:.1f}-{hi:.1f}   {len(a):5d}   {100 * np.median(a[:, 0]):9.2f}   "
               f"{100 * np.median(a[:, 1]):7.2f}   {100 * np.median(a[:, 0]) / mid ** 2:8.2f}")
+    if args.colour:
+        colour_timing(ds, gt_t, gt_c2w, best / 1000.0, args.colour_offsets_ms, args.readouts_ms,
+                      args.step)
 
 
 if __name__ == "__main__":
