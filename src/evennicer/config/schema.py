@@ -226,7 +226,7 @@ class EventsConfig:
     quantize_target: bool = opt(False, doc="round the blurred GT to uint8 (the original)")
     select_by: str = opt("total", choices=("event", "total"),
                          doc="best pose by the event loss (the original) or the total loss")
-    best_pose: str = opt("pre_step", choices=("pre_step", "post_step", "average"),
+    best_pose: str = opt("pre_step", choices=("pre_step", "post_step"),
                          doc="overrides tracking.best_pose when the event loss is on")
     reference: str = opt("render", choices=("gt", "render"),
                          doc="reference image: GT RGB of frame t_GT (the paper), or the "
