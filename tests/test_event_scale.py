@@ -227,8 +227,9 @@ def test_event_loss_lowest_at_true_pose_on_a_fitted_map(fitted_world, mode):
     """Frame 6 (reference 5) on the fitted map: the loss at the true pose below the loss at
     every one of 12 perturbations. The paper and faithful losses are not (:data:`NOT_LOWEST`,
     strict xfail): their reference is the GT image, and the map's render differs from it by more
-    than the frames differ from each other. The render fits well (32.6 dB PSNR at frames 5 and 6),
-    but its mean |log-gray error| is 0.035 while the true change from frame 5 to 6 is 0.006, so at
+    than the frames differ from each other (measured once on this fixture, not asserted): the
+    render fits well (32.6 dB PSNR at frames 5 and 6), but its mean |log-gray error| is 0.035
+    while the true change from frame 5 to 6 is 0.006, so at
     the true pose the predicted events are 6.7x (paper) and 6.0x (faithful) the target mass, most
     of them the map's error. A finer fit does not change this (measured, not tested): with a 4 cm
     colour grid (mass 7.7x / 5.9x) or 600 / 200 mapping iterations (5.8x / 5.4x) the paper loss is
